@@ -1,0 +1,39 @@
+"""Atomic file writes: results already on disk are never half-overwritten."""
+from __future__ import annotations
+
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+from jcount import JcountError
+
+
+def writable_path(path: str | os.PathLike, what: str = "output") -> Path:
+    """Check before any work that ``path`` can be written: its folder exists or can be
+    made, is a folder, and ``path`` is not a folder."""
+    path = Path(path)
+    if path.is_dir():
+        raise JcountError(f"{what} path {str(path)!r} is a directory, not a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JcountError(f"{what} path {str(path)!r} is not writable: {e.strerror}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise JcountError(f"{what} path {str(path)!r} is not writable")
+    return path
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path beside ``path`` (same suffix) and move it onto ``path`` only
+    when the block succeeds; on failure the temporary file is removed."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
