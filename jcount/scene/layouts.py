@@ -72,7 +72,8 @@ def sample_layouts(key: jax.Array, numerosities, rows: Sequence[int] | str = "al
         n_max = int(np.max(check_numerosities(numerosities), initial=0))
     else:
         n_max = MAX_BALLS
-    rows_arr = jnp.asarray(check_rows(rows, n_max), jnp.int32)
+    # An empty row set only holds empty layouts; row 0 stands in, never drawn.
+    rows_arr = jnp.asarray(check_rows(rows, n_max) or (0,), jnp.int32)
     n = jnp.asarray(numerosities, jnp.int32)
     k_layout, k_render = jax.random.split(key)
     flat = n.reshape(-1)

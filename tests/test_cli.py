@@ -1,0 +1,62 @@
+"""``jcount scene``: the sheet, and clear errors with no partial file on bad input."""
+import os
+import subprocess
+import sys
+
+import pytest
+
+from jcount import cli
+
+
+def test_scene_writes_png(tmp_path):
+    out = tmp_path / "sub" / "sheet.png"
+    assert cli.main(["scene", "--out", str(out), "--seed", "3"]) == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert os.listdir(out.parent) == ["sheet.png"]  # no temporary file left behind
+
+
+def test_unwritable_out_is_a_clear_error_and_writes_nothing(tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    assert cli.main(["scene", "--out", str(blocker / "scene.png")]) == 2
+    err = capsys.readouterr().err
+    assert "--out path" in err and "not writable" in err and str(blocker) in err
+    assert blocker.read_text() == "not a folder"
+    assert cli.main(["scene", "--out", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    assert sorted(os.listdir(tmp_path)) == ["a_file"]
+
+
+def test_failed_render_keeps_the_old_file(tmp_path, monkeypatch):
+    out = tmp_path / "scene.png"
+    out.write_bytes(b"old results")
+    from jcount.scene import sheet
+
+    def boom(seed):
+        raise RuntimeError("render failed")
+    monkeypatch.setattr(sheet, "sheet_images", boom)
+    with pytest.raises(RuntimeError):
+        sheet.write_sheet(out)
+    assert out.read_bytes() == b"old results"
+    assert os.listdir(tmp_path) == ["scene.png"]
+
+
+def test_bad_seed_is_rejected_by_the_parser():
+    r = subprocess.run([sys.executable, "-m", "jcount.cli", "scene", "--seed", "-1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "--seed" in r.stderr and "must be >= 0" in r.stderr
+
+
+def test_atomic_path_replaces_only_on_success(tmp_path):
+    from jcount.io import atomic_path
+    out = tmp_path / "metrics.txt"
+    out.write_text("old")
+    with pytest.raises(ValueError):
+        with atomic_path(out) as tmp:
+            tmp.write_text("half written")
+            raise ValueError("killed mid-write")
+    assert out.read_text() == "old" and os.listdir(tmp_path) == ["metrics.txt"]
+    with atomic_path(out) as tmp:
+        tmp.write_text("new")
+    assert out.read_text() == "new" and os.listdir(tmp_path) == ["metrics.txt"]
