@@ -42,7 +42,8 @@ def test_datasets_are_functions_of_their_key():
     np.testing.assert_array_equal(a.keys, b.keys)
     assert not np.array_equal(a.columns, c.columns)
     # every batch holds numerosities 1..10 in order
-    np.testing.assert_array_equal(layouts.numerosity(a.columns), np.tile(np.arange(1, 11), (1000, 1)))
+    want = np.tile(np.arange(1, 11), (1000, 1))
+    np.testing.assert_array_equal(layouts.numerosity(a.columns), want)
 
 
 def test_test_sets_close_and_far_rows():

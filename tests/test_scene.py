@@ -17,8 +17,10 @@ def test_dh_link_by_hand():
 def test_arm_geometry_matches_icub_link_lengths():
     pts = kinematics.arm_points(np.zeros(7))
     # upper arm 0.15228 + the 0.015 offsets, forearm 0.1373 (iKin iCubArm v1)
-    assert np.linalg.norm(pts["elbow"] - pts["shoulder"]) == pytest.approx(np.hypot(0.15228, 0.015), abs=2e-3)
-    assert np.linalg.norm(pts["wrist"] - pts["elbow"]) == pytest.approx(np.hypot(0.1373, 0.015), abs=1e-3)
+    upper = np.linalg.norm(pts["elbow"] - pts["shoulder"])
+    forearm = np.linalg.norm(pts["wrist"] - pts["elbow"])
+    assert upper == pytest.approx(np.hypot(0.15228, 0.015), abs=2e-3)
+    assert forearm == pytest.approx(np.hypot(0.1373, 0.015), abs=1e-3)
     # extended index finger: 0.0148 + 0.0259 + 0.022 + 0.0168 from its knuckle
     assert np.linalg.norm(pts["tip"] - pts["knuckle"]) == pytest.approx(0.0795, abs=1e-6)
     # the right shoulder is on the robot's right (+y), above the waist
@@ -56,7 +58,8 @@ def test_columns_line_up_and_far_rows_higher_and_smaller():
     assert np.all(np.diff(uv[:, :, 1], axis=0) < -2)   # row r+1 higher in the image
     assert np.all(np.diff(radius, axis=0) < 0)         # and smaller
     assert np.all(uv[..., 1] - radius > 0)
-    assert np.all(uv[..., 0] - radius > 0) and np.all(uv[..., 0] + radius < render.TRIGGER_COLUMNS[0])
+    assert np.all(uv[..., 0] - radius > 0)
+    assert np.all(uv[..., 0] + radius < render.TRIGGER_COLUMNS[0])  # room for the line
     # the ball centres lie on the table, one row at one distance
     c = camera.ball_centres()
     np.testing.assert_allclose(c[..., 2], camera.BALL_Z)
@@ -141,3 +144,10 @@ def test_compose_sum_clipped_and_vmappable(scene):
                 u, v = np.round(uv[rr, c]).astype(int)
                 bright = np.asarray(balls)[i, v, u] > 0.5
                 assert bright == (r == rr), (i, c, rr)
+
+
+def test_ik_reproduces_the_shipped_posture():
+    # column 0 is solved first, from the natural arm: the solver gives the shipped row
+    q = postures.solve_pointing(0, postures._REST_DEG)
+    np.testing.assert_allclose(q, postures.posture_table()[0], atol=0.05)
+    assert postures._pointing_cost(q, 0) < 10.0

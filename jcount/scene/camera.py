@@ -72,13 +72,6 @@ def pixel_ray(u: float, v: float) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-def point_on_ray(u: float, v: float, *, z: float) -> np.ndarray:
-    """The root-frame point at height z seen at pixel (u, v)."""
-    _, centre = _extrinsics()
-    d = pixel_ray(u, v)
-    return centre + d * (z - centre[2]) / d[2]
-
-
 @functools.lru_cache(maxsize=None)
 def ball_centres() -> np.ndarray:
     """Root-frame ball centres [5 rows, 11 columns, 3]: row r at ROW_FORWARD[r] ahead, the
@@ -87,7 +80,8 @@ def ball_centres() -> np.ndarray:
     cx, _ = _principal_point()
     # The image right axis is the root y axis, so at a fixed (forward, height) the depth
     # does not depend on y and u is linear in it.
-    depth = to_camera(np.stack([-ROW_FORWARD, 0 * ROW_FORWARD, BALL_Z + 0 * ROW_FORWARD], -1))[:, 2]
+    row_points = np.stack([-ROW_FORWARD, np.zeros(N_ROWS), np.full(N_ROWS, BALL_Z)], -1)
+    depth = to_camera(row_points)[:, 2]
     y = (COLUMN_U[None, :] - cx) * depth[:, None] / FOCAL_PX + centre[1]  # [5, 11]
     forward = np.broadcast_to(ROW_FORWARD[:, None], y.shape)
     return np.stack([-forward, y, np.full_like(y, BALL_Z)], axis=-1)

@@ -26,8 +26,9 @@ TIP_GAP_PX = 2.5       # fingertip this far below the lowest-row ball's bottom e
 POINT_DISTANCE = 0.06  # fingertip-to-ball distance: pointing, not touching [m]
 AIM_WEIGHT = 2.0
 WRIST_BELOW_PX = camera.HEIGHT + 15.0  # the wrist is out of view, below the image [px]
-LIMIT_MARGIN_DEG = 3.0 # keep solutions this far inside every joint limit
-_REST_DEG = np.array([-20.0, 10.0, 45.0, 70.0, 0.0, -20.0, 0.0])  # a natural pointing arm: IK start and prior
+LIMIT_MARGIN_DEG = 3.0  # keep solutions this far inside every joint limit
+# A natural pointing arm: the first IK start and the prior of every column [deg].
+_REST_DEG = np.array([-20.0, 10.0, 45.0, 70.0, 0.0, -20.0, 0.0])
 
 _DATA = "postures.csv"
 
@@ -63,12 +64,13 @@ def _pointing_cost(q: np.ndarray, column: int) -> float:
     tip_err = 1e5 * np.sum((pts["tip"] - tip_points()[column]) ** 2)  # 1 ~ (3 mm)^2
     # The forearm enters from the bottom of the image: the wrist is seen below it.
     (_, wrist_v), _ = camera.project(pts["wrist"])
-    from_below = np.maximum(WRIST_BELOW_PX - wrist_v, 0.0)                 # [px]
+    from_below = np.maximum(WRIST_BELOW_PX - wrist_v, 0.0)            # [px]
     aim = 1.0 - pts["finger_dir"] @ _unit(ball - pts["tip"])           # 0 = aimed at it
     lo, hi = kinematics.JOINT_LIMITS_DEG.T + np.array([[LIMIT_MARGIN_DEG], [-LIMIT_MARGIN_DEG]])
     outside = np.maximum(lo - q, 0.0) + np.maximum(q - hi, 0.0)       # [deg]
     half = np.ptp(kinematics.JOINT_LIMITS_DEG, 1) / 2
-    return (tip_err + AIM_WEIGHT * aim + 0.1 * from_below ** 2 + 3.0 * np.sum(((q - _REST_DEG) / half) ** 2)
+    prior = np.sum(((q - _REST_DEG) / half) ** 2)
+    return (tip_err + AIM_WEIGHT * aim + 0.1 * from_below ** 2 + 3.0 * prior
             + np.sum(outside ** 2))
 
 
