@@ -30,6 +30,9 @@ LIMIT_MARGIN_DEG = 3.0  # keep solutions this far inside every joint limit
 # A natural pointing arm: the first IK start and the prior of every column [deg].
 _REST_DEG = np.array([-20.0, 10.0, 45.0, 70.0, 0.0, -20.0, 0.0])
 
+_LO, _HI = kinematics.JOINT_LIMITS_DEG.T + np.array([[LIMIT_MARGIN_DEG], [-LIMIT_MARGIN_DEG]])
+_HALF_RANGE = np.ptp(kinematics.JOINT_LIMITS_DEG, 1) / 2
+
 _DATA = "postures.csv"
 
 
@@ -39,6 +42,7 @@ def tip_targets() -> np.ndarray:
     return np.stack([uv[0, :, 0], uv[0, :, 1] + radius[0] + TIP_GAP_PX], axis=-1)
 
 
+@functools.lru_cache(maxsize=None)
 def tip_points() -> np.ndarray:
     """Root-frame fingertip targets [11, 3]: on the camera ray through ``tip_targets``,
     ``POINT_DISTANCE`` from the column's lowest-row ball."""
@@ -66,10 +70,8 @@ def _pointing_cost(q: np.ndarray, column: int) -> float:
     (_, wrist_v), _ = camera.project(pts["wrist"])
     from_below = np.maximum(WRIST_BELOW_PX - wrist_v, 0.0)            # [px]
     aim = 1.0 - pts["finger_dir"] @ _unit(ball - pts["tip"])           # 0 = aimed at it
-    lo, hi = kinematics.JOINT_LIMITS_DEG.T + np.array([[LIMIT_MARGIN_DEG], [-LIMIT_MARGIN_DEG]])
-    outside = np.maximum(lo - q, 0.0) + np.maximum(q - hi, 0.0)       # [deg]
-    half = np.ptp(kinematics.JOINT_LIMITS_DEG, 1) / 2
-    prior = np.sum(((q - _REST_DEG) / half) ** 2)
+    outside = np.maximum(_LO - q, 0.0) + np.maximum(q - _HI, 0.0)     # [deg]
+    prior = np.sum(((q - _REST_DEG) / _HALF_RANGE) ** 2)
     return (tip_err + AIM_WEIGHT * aim + 0.1 * from_below ** 2 + 3.0 * prior
             + np.sum(outside ** 2))
 
