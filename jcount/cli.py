@@ -27,6 +27,55 @@ def _cmd_scene(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}")
 
 
+def _positive_int(text: str) -> int:
+    value = _nonneg_int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _study_number(text: str) -> int:
+    if text not in ("1", "2", "3"):
+        raise argparse.ArgumentTypeError(f"unknown study {text!r}; known: 1, 2, 3")
+    return int(text)
+
+
+def _cmd_pretrain(args: argparse.Namespace) -> None:
+    from jcount import run, studies
+    cfg = studies.pretraining_config(args.scale)
+    seeds = list(range(args.seeds))
+    params, metrics = run.pretrain(cfg, seeds, progress=not args.quiet)
+    del params
+    final = {s.name: {"number": run._final(metrics[s.name]["accuracy"], 0),
+                      "gesture": run._final(metrics[s.name]["accuracy"], 2)}
+             for s in cfg.pretraining}
+    for stage, acc in final.items():
+        skills = [k for k in acc["number"] if k in ("do_nothing", "pointing", "recitation")]
+        print(stage + ": " + ", ".join(
+            f"{k} number {acc['number'][k]:.3f} gesture {acc['gesture'][k]:.3f}"
+            for k in skills))
+    print(f"pre-trained networks of seeds 0..{args.seeds - 1} are in "
+          f"{run.cache_dir() / 'pretrained' / cfg.pretraining_key()}")
+
+
+def _cmd_study(args: argparse.Namespace) -> None:
+    import json
+    from jcount import run, studies
+    cfg = studies.study_config(args.study, args.scale)
+    out = args.out or f"results/study{args.study}-{args.scale}"
+    summary = run.run_study(cfg, range(args.seeds), out, resume=args.resume,
+                            progress=not args.quiet)
+    keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "count_point",
+                                    "count_nopoint", "puppet", "wall_s")}
+    print(json.dumps(keep))
+    print(f"wrote {out}/config.toml, metrics.npz, summary.json")
+
+
+def _cmd_bench(args: argparse.Namespace) -> None:
+    from jcount import bench
+    bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations)
+
+
 def make_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jcount", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -37,6 +86,38 @@ def make_parser() -> argparse.ArgumentParser:
                        help="solve the 12 x 7 posture table by inverse kinematics again and "
                             "write it to the package data")
     scene.set_defaults(run=_cmd_scene)
+
+    def run_options(p, seeds_default):
+        p.add_argument("--seeds", type=_positive_int, default=seeds_default,
+                       help="number of seeds, run as one program (seeds 0..N-1) "
+                            "[%(default)s]")
+        p.add_argument("--scale", choices=("quick", "paper"), default="quick",
+                       help="quick: a shortened protocol; paper: the paper's [%(default)s]")
+        p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    pre = sub.add_parser("pretrain", help="pre-train seeds (gesture, then recitation) into "
+                                          "the cache that every study reuses")
+    run_options(pre, 4)
+    pre.set_defaults(run=_cmd_pretrain)
+
+    study = sub.add_parser("study", help="run a study: pre-training (cached) and its main "
+                                         "training; writes config.toml, metrics.npz, "
+                                         "summary.json")
+    study.add_argument("study", type=_study_number, help="1, 2 or 3")
+    run_options(study, 4)
+    study.add_argument("--out", default=None,
+                       help="output folder [results/study<N>-<scale>]")
+    study.add_argument("--resume", action="store_true",
+                       help="continue the run in --out from its last checkpoint")
+    study.set_defaults(run=_cmd_study)
+
+    bench = sub.add_parser("bench", help="measure training and evaluation throughput")
+    bench.add_argument("--json", action="store_true", help="print JSON, not a table")
+    bench.add_argument("--seeds", type=_positive_int, default=30,
+                       help="seeds of the many-seed program [%(default)s]")
+    bench.add_argument("--iterations", type=_positive_int, default=4,
+                       help="iterations per timed chunk [%(default)s]")
+    bench.set_defaults(run=_cmd_bench)
     return parser
 
 

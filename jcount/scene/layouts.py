@@ -97,7 +97,7 @@ def ball_columns(columns: jax.Array) -> jax.Array:
 
 def dataset(key: jax.Array, n_batches: int, rows: Sequence[int] | str = "all") -> Layouts:
     """``n_batches`` batches of one layout of each numerosity 1..10: [n_batches, 10, 11]."""
-    n = jnp.broadcast_to(jnp.asarray(NUMEROSITIES), (n_batches, len(NUMEROSITIES)))
+    n = np.broadcast_to(np.asarray(NUMEROSITIES), (n_batches, len(NUMEROSITIES)))
     return sample_layouts(key, np.asarray(n), rows)
 
 

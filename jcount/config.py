@@ -1,0 +1,274 @@
+"""The frozen, validated run configuration (paper Table 1; SPEC sections 4-6).
+
+Shape-deciding values (layer sizes, kernel, pool, the skills of a batch, iteration counts)
+are static: they pick the compiled program. Learning rates and the Study 3 schedule are
+passed to the program as traced arrays. Everything is validated here, before any compile,
+and errors name the field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from jcount import JcountError
+from jcount.scene import camera
+from jcount.skills import SKILLS
+
+ACTIVATIONS = ("relu", "tanh", "sigmoid")
+REDUCTIONS = ("sum", "mean")
+SCALES = ("quick", "paper")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The network of SPEC section 4; defaults are the paper's Table 1."""
+    filters: int = 7
+    kernel: int = 3
+    pool: int = 2
+    hidden3: int = 130
+    hidden4: int = 135
+    conv_activation: str = "relu"
+    hidden3_activation: str = "relu"
+    hidden4_activation: str = "sigmoid"
+
+    def conv_shape(self) -> tuple[int, int]:
+        """Spatial size after the valid convolution."""
+        return camera.HEIGHT - self.kernel + 1, camera.WIDTH - self.kernel + 1
+
+    def pooled_shape(self) -> tuple[int, int]:
+        h, w = self.conv_shape()
+        return h // self.pool, w // self.pool
+
+    def flat_size(self) -> int:
+        h, w = self.pooled_shape()
+        return h * w * self.filters
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """One training session: the sub-batches it trains, its length and its rates.
+
+    ``skills`` are the fixed sub-batches (one per skill, each of the batch's 10 layouts).
+    A stage with a ``schedule`` adds one more sub-batch per iteration whose counting skill
+    (count_point, count_nopoint, puppet) is drawn with probabilities interpolated linearly
+    from ``schedule[0]`` at the start to ``schedule[1]`` at the end (Study 3)."""
+    name: str
+    skills: tuple[str, ...]
+    iterations: int
+    eta_num: float
+    eta_gest: float
+    train_number: bool = True                 # False: gesture pre-training's mask
+    schedule: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    extra_sets_every_point: bool = False      # close/far at every point, not only the last
+
+    @property
+    def n_sub_batches(self) -> int:
+        return len(self.skills) + (self.schedule is not None)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole run: the network, the two pre-trainings and (optionally) the main training."""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    pretraining: tuple[StageConfig, ...] = ()
+    main: StageConfig | None = None
+    study: int = 0                  # 0: pre-training only
+    scale: str = "paper"
+    reduction: str = "sum"          # how a batch's per-sequence losses are reduced
+    eval_every: int = 50            # iterations per jitted chunk and between evaluations
+    train_batches: int = 1000
+    test_batches: int = 50
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def stages(self) -> tuple[StageConfig, ...]:
+        return self.pretraining + ((self.main,) if self.main is not None else ())
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def pretraining_key(self) -> str:
+        """A digest of everything that decides a seed's pre-trained network."""
+        d = self.to_dict()
+        keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
+                                  "train_batches", "test_batches")}
+        keep["version"] = PRETRAINING_VERSION
+        return _digest(keep)
+
+    def digest(self) -> str:
+        return _digest(self.to_dict())
+
+
+# Bump when a change to the code changes what a pre-trained network is.
+PRETRAINING_VERSION = 1
+
+
+def _digest(obj) -> str:
+    text = json.dumps(obj, sort_keys=True, default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _fail(where: str, message: str):
+    raise JcountError(f"config {where}: {message}")
+
+
+def _check_int(where: str, value, low: int, high: int | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(where, f"must be an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        rng = f">= {low}" if high is None else f"in {low}..{high}"
+        _fail(where, f"must be {rng}, got {value}")
+
+
+def _check_rate(where: str, value) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        _fail(where, f"must be a number, got {value!r}")
+    if not math.isfinite(value) or value < 0:
+        _fail(where, f"must be a finite number >= 0, got {value}")
+
+
+def _check_choice(where: str, value, choices) -> None:
+    if value not in choices:
+        _fail(where, f"must be one of {', '.join(choices)}, got {value!r}")
+
+
+def _check_network(net: NetworkConfig) -> None:
+    _check_int("network.filters", net.filters, 1, 1024)
+    _check_int("network.kernel", net.kernel, 1, min(camera.HEIGHT, camera.WIDTH))
+    _check_int("network.pool", net.pool, 1, 16)
+    _check_int("network.hidden3", net.hidden3, 1, 100_000)
+    _check_int("network.hidden4", net.hidden4, 1, 100_000)
+    for name in ("conv_activation", "hidden3_activation", "hidden4_activation"):
+        _check_choice(f"network.{name}", getattr(net, name), ACTIVATIONS)
+    if min(net.pooled_shape()) < 1:
+        _fail("network.pool", f"pool {net.pool} leaves no pixels after a "
+                              f"{net.kernel} x {net.kernel} convolution")
+
+
+def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
+    if not isinstance(stage.skills, tuple) or not all(isinstance(s, str) for s in stage.skills):
+        _fail(f"{where}.skills", f"must be a list of skill names, got {stage.skills!r}")
+    for s in stage.skills:
+        if s not in SKILLS:
+            _fail(f"{where}.skills", f"unknown skill {s!r}; known: {', '.join(SKILLS)}")
+    if len(set(stage.skills)) != len(stage.skills):
+        _fail(f"{where}.skills", f"a skill is listed twice: {list(stage.skills)}")
+    if stage.n_sub_batches == 0:
+        _fail(f"{where}.skills", "a stage must train at least one skill")
+    _check_int(f"{where}.iterations", stage.iterations, 1, 10_000_000)
+    if stage.iterations % eval_every:
+        _fail(f"{where}.iterations", f"must be a multiple of eval_every ({eval_every}), "
+                                     f"got {stage.iterations}")
+    _check_rate(f"{where}.eta_num", stage.eta_num)
+    _check_rate(f"{where}.eta_gest", stage.eta_gest)
+    if stage.schedule is not None:
+        if len(stage.schedule) != 2:
+            _fail(f"{where}.schedule", "must be two probability triples (start, end)")
+        for end, probs in zip(("start", "end"), stage.schedule):
+            if len(probs) != 3:
+                _fail(f"{where}.schedule", f"{end}: needs 3 probabilities (count_point, "
+                                           f"count_nopoint, puppet), got {list(probs)}")
+            for p in probs:
+                _check_rate(f"{where}.schedule ({end})", p)
+            if abs(sum(probs) - 1.0) > 1e-6:
+                _fail(f"{where}.schedule", f"{end} probabilities must sum to 1, "
+                                           f"got {list(probs)} (sum {sum(probs):g})")
+
+
+def validate(cfg: Config) -> None:
+    """Raise ``JcountError`` naming the first bad field of ``cfg``."""
+    _check_network(cfg.network)
+    _check_int("eval_every", cfg.eval_every, 1, 100_000)
+    _check_int("train_batches", cfg.train_batches, 1, 1_000_000)
+    _check_int("test_batches", cfg.test_batches, 1, 100_000)
+    _check_int("study", cfg.study, 0, 3)
+    _check_choice("reduction", cfg.reduction, REDUCTIONS)
+    _check_choice("scale", cfg.scale, SCALES)
+    for i, stage in enumerate(cfg.pretraining):
+        _check_stage(f"pretraining[{i}] ({stage.name})", stage, cfg.eval_every)
+    if cfg.main is not None:
+        _check_stage(f"main ({cfg.main.name})", cfg.main, cfg.eval_every)
+    names = [s.name for s in cfg.stages]
+    if len(set(names)) != len(names):
+        _fail("stages", f"stage names must be distinct, got {names}")
+
+
+# ---------------------------------------------------------------------------------------
+# TOML (written beside every run; read back to check a resume asks for the same run)
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def to_toml(cfg: Config) -> str:
+    d = cfg.to_dict()
+    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items()
+             if k not in ("network", "pretraining", "main")]
+    lines += ["", "[network]"] + [f"{k} = {_toml_value(v)}" for k, v in d["network"].items()]
+    stages = [("pretraining", s) for s in d["pretraining"]]
+    if d["main"] is not None:
+        stages.append(("main", d["main"]))
+    for table, stage in stages:
+        header = f"[[{table}]]" if table == "pretraining" else "[main]"
+        lines += ["", header] + [f"{k} = {_toml_value(v)}" for k, v in stage.items()
+                                 if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+def _stage_from_dict(where: str, d: dict) -> StageConfig:
+    known = {f.name for f in dataclasses.fields(StageConfig)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        _fail(where, f"unknown field(s) {unknown}")
+    d = dict(d)
+    if "skills" in d:
+        d["skills"] = tuple(d["skills"])
+    if d.get("schedule") is not None:
+        d["schedule"] = tuple(tuple(p) for p in d["schedule"])
+    try:
+        return StageConfig(**d)
+    except TypeError as e:
+        _fail(where, str(e))
+
+
+def from_dict(d: dict) -> Config:
+    known = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        _fail("", f"unknown field(s) {unknown}")
+    d = dict(d)
+    net = d.pop("network", {})
+    unknown = sorted(set(net) - {f.name for f in dataclasses.fields(NetworkConfig)})
+    if unknown:
+        _fail("network", f"unknown field(s) {unknown}")
+    pre = tuple(_stage_from_dict(f"pretraining[{i}]", s)
+                for i, s in enumerate(d.pop("pretraining", ())))
+    main = d.pop("main", None)
+    main = _stage_from_dict("main", main) if main is not None else None
+    return Config(network=NetworkConfig(**net), pretraining=pre, main=main, **d)
+
+
+def load_toml(path: str | Path) -> Config:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise JcountError(f"config file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as e:
+        raise JcountError(f"config file {path} is not valid TOML: {e}") from None
+    return from_dict(data)

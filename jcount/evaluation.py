@@ -1,0 +1,40 @@
+"""Evaluation on a test set (paper, "Training description"; SPEC section 6).
+
+Every test batch holds the 10 layouts (numerosities 1..10) under all 6 skills. Per skill
+and numerosity, three accuracies over the test set's batches:
+- number: the argmax number word matches the target at all 15 steps;
+- final answer: the argmax at the last step matches the last target (n when counting);
+- gesture: the posture nearest the gesture output matches the target at all 15 steps.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jcount import learning
+from jcount.config import NetworkConfig
+from jcount.scene import render
+from jcount.scene.layouts import Layouts
+from jcount.skills import SKILLS, nearest_posture
+
+METRICS = ("number", "final_answer", "gesture")
+ALL_SKILLS = jnp.arange(len(SKILLS), dtype=jnp.int32)
+
+
+def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layouts):
+    """[6 skills, 10 layouts, 3 metrics] bool for one test batch (no gradients)."""
+    batch = learning.Batch(layouts, ALL_SKILLS)
+    _, out = learning.losses(params, net, scene, batch)
+    tg = learning.sequences(batch).targets
+    said = jnp.argmax(out.logits, axis=-1)                                # [B, 15]
+    pointed = nearest_posture(out.gesture, scene.gestures)                # [B, 15]
+    ok = jnp.stack([jnp.all(said == tg.number, axis=1),
+                    said[:, -1] == tg.number[:, -1],
+                    jnp.all(pointed == tg.gesture, axis=1)], axis=-1)     # [B, 3]
+    return ok.reshape(len(SKILLS), layouts.columns.shape[0], len(METRICS))
+
+
+def evaluate(params, net: NetworkConfig, scene: render.Scene, test: Layouts) -> jax.Array:
+    """Accuracies [6 skills, 10 numerosities, 3 metrics] over a test set [n, 10, 11]."""
+    correct = jax.lax.map(lambda lay: batch_correct(params, net, scene, lay), test)
+    return jnp.mean(correct.astype(jnp.float32), axis=0)

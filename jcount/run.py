@@ -1,0 +1,523 @@
+"""The run (paper, "Training description"; SPEC sections 6-7, 10).
+
+A run is a list of stages for a set of seeds. All seeds are one program: the per-seed
+functions (a chunk of ``eval_every`` SGD iterations as one ``lax.scan``; an evaluation on
+a test set) are written once and batched over the seed axis with ``jax.vmap`` inside one
+``jax.jit``. Between chunks the host evaluates, updates the progress bar and writes an
+atomic checkpoint, so a killed run resumes where it stopped and ends bit-identical to an
+uninterrupted one (every step is a pure function of the parameters, the iteration number
+and the seed's data).
+
+The two pre-trainings are shared by every study: each seed's pre-trained network is saved
+once in the cache (``$JCOUNT_CACHE``, default ``~/.cache/jcount``), keyed by the config
+that made it, and reused.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcount import JcountError, config as config_mod, evaluation, learning, network
+from jcount.config import Config, StageConfig
+from jcount.io import atomic_path
+from jcount.scene import layouts, render
+from jcount.scene.layouts import Layouts
+from jcount.skills import COUNTING, SKILLS, skill_id
+
+TEST_SETS = tuple(layouts.ROW_SETS)          # ("all", "close", "far")
+CHECKPOINT_FORMAT = 1
+
+
+class RunInterrupted(Exception):
+    """Raised by ``stop_after`` (a test seam that stands for a kill after a checkpoint)."""
+
+
+# ---------------------------------------------------------------------------------------
+# Seeds and their data
+
+class SeedKeys(NamedTuple):
+    init: jax.Array       # [S, 2] network initialisation
+    train: jax.Array      # [S, 2] training set
+    test: jax.Array       # [S, 2] test sets (folded with the stage)
+    schedule: jax.Array   # [S, 2] Study 3's skill draws (folded with the iteration)
+
+
+def seed_keys(seeds) -> SeedKeys:
+    """Each seed's keys, from ``PRNGKey(seed)`` alone: seed i is the same run whichever
+    other seeds share its program."""
+    roots = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds, jnp.uint32))
+    k = jax.vmap(lambda r: jax.random.split(r, 4))(roots)                 # [S, 4, 2]
+    return SeedKeys(*(k[:, i] for i in range(4)))
+
+
+def training_sets(cfg: Config, keys: SeedKeys) -> Layouts:
+    """[S, train_batches, 10, 11]."""
+    fn = jax.jit(jax.vmap(lambda k: layouts.dataset(k, cfg.train_batches, "all")))
+    return fn(keys.train)
+
+
+def test_sets(cfg: Config, keys: SeedKeys, stage_index: int) -> dict[str, Layouts]:
+    """Fresh test sets of a stage (paper: "in each training session, we also produce a
+    test set"): name -> [S, test_batches, 10, 11]."""
+    def one(k):
+        k = jax.random.fold_in(k, stage_index)
+        ks = jax.random.split(k, len(TEST_SETS))
+        return {name: layouts.dataset(ks[i], cfg.test_batches, name)
+                for i, name in enumerate(TEST_SETS)}
+    return jax.jit(jax.vmap(one))(keys.test)
+
+
+def init_params(cfg: Config, keys: SeedKeys):
+    return jax.jit(jax.vmap(lambda k: network.init_params(k, cfg.network)))(keys.init)
+
+
+# ---------------------------------------------------------------------------------------
+# The jitted programs
+
+def schedule_probs(schedule: jax.Array, iteration, length) -> jax.Array:
+    """Study 3: (count_point, count_nopoint, puppet) probabilities at ``iteration`` of a
+    training of ``length`` iterations; progress s = iteration / (length - 1) in [0, 1], so
+    the first iteration draws from ``schedule[0]`` and the last from ``schedule[1]``."""
+    s = iteration / jnp.maximum(length - 1, 1)
+    return (1.0 - s) * schedule[0] + s * schedule[1]
+
+
+@functools.lru_cache(maxsize=32)
+def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True):
+    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all seeds.
+
+    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule)`` ->
+    ``(params, losses [S, n, 2], skills [S, n, n_sub])``."""
+    net, n_train = cfg.network, cfg.train_batches
+    fixed = jnp.asarray([skill_id(s) for s in stage.skills], jnp.int32)
+    counting = jnp.asarray([skill_id(s) for s in COUNTING], jnp.int32)
+    length = stage.iterations
+
+    def one_seed(params, scene, train, start, etas, key, schedule):
+        def body(params, i):
+            it = start + i
+            b = it % n_train
+            lay = Layouts(train.columns[b], train.keys[b])
+            skills = fixed
+            if stage.schedule is not None:
+                p = schedule_probs(schedule, it, length)
+                drawn = counting[jax.random.choice(jax.random.fold_in(key, it), 3, p=p)]
+                skills = jnp.concatenate([fixed, drawn[None]])
+            params, ls = learning.sgd_step(
+                params, net, scene, learning.Batch(lay, skills), etas,
+                train_number=stage.train_number, reduction=cfg.reduction, fast=fast)
+            return params, (jnp.stack([ls.number, ls.gesture]), skills)
+        return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
+
+    def chunk(params, scene, train, start, etas, keys, schedule):
+        params, (ls, skills) = jax.vmap(one_seed, (0, None, 0, None, 0, 0, None))(
+            params, scene, train, start, etas, keys, schedule)
+        return params, ls, skills
+    return jax.jit(chunk)
+
+
+@functools.lru_cache(maxsize=32)
+def make_evaluate(cfg: Config):
+    """A jitted program: accuracies [S, 6, 10, 3] of all seeds on a test set."""
+    net = cfg.network
+    return jax.jit(jax.vmap(lambda p, scene, test: evaluation.evaluate(p, net, scene, test),
+                            (0, None, 0)))
+
+
+# ---------------------------------------------------------------------------------------
+# Metrics and checkpoints (plain numpy arrays, saved as .npz)
+
+def eval_points(stage: StageConfig, eval_every: int) -> np.ndarray:
+    return np.arange(0, stage.iterations + 1, eval_every)
+
+
+def empty_metrics(cfg: Config, stage: StageConfig, n_seeds: int) -> dict[str, np.ndarray]:
+    """A stage's metric arrays, NaN where not (yet) evaluated."""
+    points = eval_points(stage, cfg.eval_every)
+    return {
+        "iterations": points,
+        # [seed, point, test set, skill, numerosity, metric]
+        "accuracy": np.full((n_seeds, len(points), len(TEST_SETS), len(SKILLS), 10,
+                             len(evaluation.METRICS)), np.nan, np.float32),
+        "loss": np.full((n_seeds, stage.iterations, 2), np.nan, np.float32),
+        "skills": np.full((n_seeds, stage.iterations, stage.n_sub_batches), -1, np.int8),
+    }
+
+
+def flatten_params(params, prefix: str = "params") -> dict[str, np.ndarray]:
+    return {f"{prefix}/{layer}/{name}": np.asarray(a)
+            for layer, leaves in params.items() for name, a in leaves.items()}
+
+
+def unflatten_params(arrays: dict, like, prefix: str = "params", where: str = "file"):
+    out = {}
+    for layer, leaves in like.items():
+        out[layer] = {}
+        for name, ref in leaves.items():
+            key = f"{prefix}/{layer}/{name}"
+            if key not in arrays:
+                raise JcountError(f"{where} lacks {key}")
+            a = arrays[key]
+            if a.shape != ref.shape or a.dtype != ref.dtype:
+                raise JcountError(f"{where}: {key} has shape {a.shape} {a.dtype}, "
+                                  f"expected {ref.shape} {ref.dtype} (another config?)")
+            out[layer][name] = jnp.asarray(a)
+    return out
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            np.savez(f, **arrays)
+
+
+def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise JcountError(f"{what} {path} does not exist") from None
+    except Exception as e:  # zipfile.BadZipFile, ValueError, OSError, EOFError ...
+        raise JcountError(f"{what} {path} is corrupt or unreadable "
+                          f"({type(e).__name__}: {e}); delete it to start over") from None
+
+
+def param_shapes(cfg: Config, n_seeds: int):
+    """The parameter pytree's shapes for ``n_seeds`` seeds, without computing it."""
+    keys = jax.ShapeDtypeStruct((n_seeds, 2), jnp.uint32)
+    return jax.eval_shape(jax.vmap(lambda k: network.init_params(k, cfg.network)), keys)
+
+
+class Checkpoint(NamedTuple):
+    stage: int                          # index into the job's stages
+    chunks: int                         # chunks of that stage done
+    params: dict
+    metrics: dict[str, dict[str, np.ndarray]]
+
+
+def write_checkpoint(path: Path, digest: str, seeds, ckpt: Checkpoint) -> None:
+    arrays = flatten_params(ckpt.params)
+    for stage, m in ckpt.metrics.items():
+        arrays.update({f"metrics/{stage}/{k}": v for k, v in m.items()})
+    arrays.update(format=np.int64(CHECKPOINT_FORMAT), digest=np.str_(digest),
+                  seeds=np.asarray(seeds, np.int64), stage=np.int64(ckpt.stage),
+                  chunks=np.int64(ckpt.chunks))
+    save_npz(path, arrays)
+
+
+def read_checkpoint(path: Path, digest: str, seeds, cfg: Config, stages) -> Checkpoint:
+    """Load and check a checkpoint against the run that wants to resume from it."""
+    z = load_npz(path, "checkpoint")
+    where = f"checkpoint {path}"
+    for k in ("format", "digest", "seeds", "stage", "chunks"):
+        if k not in z:
+            raise JcountError(f"{where} is not a jcount checkpoint (no {k!r})")
+    if int(z["format"]) != CHECKPOINT_FORMAT:
+        raise JcountError(f"{where} has format {int(z['format'])}, expected "
+                          f"{CHECKPOINT_FORMAT}")
+    if str(z["digest"]) != digest:
+        raise JcountError(f"{where} belongs to another config (digest {z['digest']}, "
+                          f"this run {digest})")
+    if z["seeds"].tolist() != list(seeds):
+        raise JcountError(f"{where} holds seeds {z['seeds'].tolist()}, this run asks for "
+                          f"{list(seeds)}")
+    stage, chunks = int(z["stage"]), int(z["chunks"])
+    if not (0 <= stage < len(stages) and
+            0 <= chunks <= stages[stage].iterations // cfg.eval_every):
+        raise JcountError(f"{where} is at an impossible position (stage {stage}, "
+                          f"chunk {chunks})")
+    params = unflatten_params(z, param_shapes(cfg, len(seeds)), where=where)
+    metrics = {}
+    for s in stages:
+        ref = empty_metrics(cfg, s, len(seeds))
+        got = {k: z.get(f"metrics/{s.name}/{k}") for k in ref}
+        if any(v is None for v in got.values()):
+            continue
+        for k, v in got.items():
+            if v.shape != ref[k].shape:
+                raise JcountError(f"{where}: metrics/{s.name}/{k} has shape {v.shape}, "
+                                  f"expected {ref[k].shape}")
+        metrics[s.name] = got
+    return Checkpoint(stage, chunks, params, metrics)
+
+
+# ---------------------------------------------------------------------------------------
+# Running stages
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit="it", disable=not enabled, dynamic_ncols=True,
+                smoothing=0.3)
+
+
+def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
+    """The bar's note: current accuracies (standard test set, mean over seeds) of the
+    skills the stage is learning: pointing's gesture, recitation's and counting's number."""
+    mean = lambda skill, metric: float(np.nanmean(acc[:, 0, SKILLS.index(skill), :, metric]))  # noqa: E731
+    parts = [f"point {mean('pointing', 2):.2f}"]
+    if stage.train_number:
+        if "recitation" in stage.skills:
+            parts.append(f"recite {mean('recitation', 0):.2f}")
+        counting = [s for s in COUNTING if s in stage.skills or stage.schedule is not None]
+        if counting:
+            value = np.mean([mean(s, 0) for s in counting])
+            parts.append(f"count {value:.2f}")
+    return " ".join(parts)
+
+
+def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
+               ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
+               progress: bool = True, stop_after: int | None = None, fast: bool = True):
+    """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
+    keys) for ``seeds`` from ``params``; checkpoint after every chunk. Returns
+    ``(params, metrics)``, metrics per stage name."""
+    keys = seed_keys(seeds)
+    n = len(seeds)
+    scene = render.make_scene()
+    train = training_sets(cfg, keys)
+    evaluate = make_evaluate(cfg)
+    metrics = dict(resume.metrics) if resume else {}
+    first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
+    if resume:
+        params = resume.params
+    total = sum(s.iterations for s in stages)
+    done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
+    chunks_run = 0
+    bar = _progress(total, stages[first_stage].name, progress)
+    bar.update(done)
+    try:
+        for si in range(first_stage, len(stages)):
+            stage = stages[si]
+            bar.set_description(stage.name)
+            n_chunks = stage.iterations // cfg.eval_every
+            tests = test_sets(cfg, keys, stage_offset + si)
+            chunk = make_chunk(cfg, stage, fast)
+            etas = jnp.broadcast_to(jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32),
+                                    (n, 2))
+            schedule = jnp.asarray(stage.schedule if stage.schedule is not None
+                                   else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
+            start_chunk = first_chunk if si == first_stage else 0
+            m = metrics.get(stage.name)
+            if m is None or start_chunk == 0:
+                m = empty_metrics(cfg, stage, n)
+                for ti, name in enumerate(TEST_SETS):
+                    if ti == 0 or stage.extra_sets_every_point:
+                        m["accuracy"][:, 0, ti] = np.asarray(
+                            evaluate(params, scene, tests[name]))
+            metrics[stage.name] = m
+            for c in range(start_chunk, n_chunks):
+                start = c * cfg.eval_every
+                params, ls, skills = chunk(params, scene, train, jnp.int32(start), etas,
+                                           keys.schedule, schedule)
+                sl = slice(start, start + cfg.eval_every)
+                m["loss"][:, sl] = np.asarray(ls)
+                m["skills"][:, sl] = np.asarray(skills)
+                last = c + 1 == n_chunks
+                for ti, name in enumerate(TEST_SETS):
+                    if ti == 0 or last or stage.extra_sets_every_point:
+                        m["accuracy"][:, c + 1, ti] = np.asarray(
+                            evaluate(params, scene, tests[name]))
+                write_checkpoint(ckpt_path, digest, seeds,
+                                 Checkpoint(si, c + 1, params, metrics))
+                bar.update(cfg.eval_every)
+                bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
+                chunks_run += 1
+                if stop_after is not None and chunks_run >= stop_after:
+                    raise RunInterrupted(f"stopped after {chunks_run} chunks")
+    finally:
+        bar.close()
+    return params, metrics
+
+
+# ---------------------------------------------------------------------------------------
+# The pre-training cache and studies
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("JCOUNT_CACHE") or Path.home() / ".cache" / "jcount")
+
+
+def _pretrained_dir(cfg: Config) -> Path:
+    return cache_dir() / "pretrained" / cfg.pretraining_key()
+
+
+def _seed_file(cfg: Config, seed: int) -> Path:
+    return _pretrained_dir(cfg) / f"seed-{seed}.npz"
+
+
+def _digest_of(*parts) -> str:
+    return config_mod._digest([str(p) for p in parts])
+
+
+def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | None = None):
+    """The pre-trained networks of ``seeds`` (params with a seed axis, and the metrics of
+    the pre-training stages), from the cache, training the seeds it lacks."""
+    seeds = [int(s) for s in seeds]
+    missing = [s for s in seeds if not _seed_file(cfg, s).exists()]
+    if missing:
+        stages = cfg.pretraining
+        digest = _digest_of(cfg.pretraining_key(), missing)
+        ckpt_path = _pretrained_dir(cfg) / f"checkpoint-{digest}.npz"
+        resume = (read_checkpoint(ckpt_path, digest, missing, cfg, stages)
+                  if ckpt_path.exists() else None)
+        params = init_params(cfg, seed_keys(missing))
+        params, metrics = run_stages(cfg, stages, 0, missing, params, ckpt_path=ckpt_path,
+                                     digest=digest, resume=resume, progress=progress,
+                                     stop_after=stop_after)
+        for i, s in enumerate(missing):
+            arrays = flatten_params(jax.tree.map(lambda a: a[i], params))
+            for stage, m in metrics.items():
+                arrays.update({f"metrics/{stage}/{k}": (v[i] if k != "iterations" else v)
+                               for k, v in m.items()})
+            save_npz(_seed_file(cfg, s), arrays)
+        ckpt_path.unlink(missing_ok=True)
+    return load_pretrained(cfg, seeds)
+
+
+def load_pretrained(cfg: Config, seeds):
+    one = param_shapes(cfg, 1)
+    one = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), one)
+    per_seed, metrics = [], {s.name: {} for s in cfg.pretraining}
+    for s in seeds:
+        path = _seed_file(cfg, s)
+        z = load_npz(path, "pre-trained network")
+        per_seed.append(unflatten_params(z, one, where=f"pre-trained network {path}"))
+        for stage in cfg.pretraining:
+            for k in ("accuracy", "loss", "skills", "iterations"):
+                metrics[stage.name].setdefault(k, []).append(z[f"metrics/{stage.name}/{k}"])
+    params = jax.tree.map(lambda *a: jnp.stack(a), *per_seed)
+    for stage in metrics.values():
+        stage["iterations"] = stage["iterations"][0]
+        for k in ("accuracy", "loss", "skills"):
+            stage[k] = np.stack(stage[k])
+    return params, metrics
+
+
+def _run_dir_checkpoint(out: Path, cfg: Config, seeds) -> tuple[Path, str]:
+    digest = _digest_of(out.resolve(), cfg.digest(), list(seeds))
+    return cache_dir() / "runs" / digest / "checkpoint.npz", digest
+
+
+RUN_FILES = ("config.toml", "metrics.npz", "summary.json")
+
+
+def run_config_toml(cfg: Config, seeds) -> str:
+    return config_mod.to_toml(cfg) + f"\n[run]\nseeds = {list(seeds)}\n"
+
+
+def read_run_config(path: Path) -> tuple[Config, list[int]]:
+    import tomllib
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise JcountError(f"{path} does not exist: nothing to resume") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise JcountError(f"{path} is not valid TOML: {e}") from None
+    run = data.pop("run", {})
+    return config_mod.from_dict(data), list(run.get("seeds", []))
+
+
+def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> Path | None:
+    """Before any compile: may this run write to ``out``? Returns the checkpoint to resume
+    from (None: start the main training afresh)."""
+    if out.exists() and not out.is_dir():
+        raise JcountError(f"--out {out} is a file, not a folder")
+    ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
+    if not resume:
+        held = [f for f in RUN_FILES if (out / f).exists()]
+        if held:
+            raise JcountError(f"--out {out} already holds a run ({', '.join(held)}); "
+                              f"pass --resume to continue it, or choose another --out")
+        return None
+    old_cfg, old_seeds = read_run_config(out / "config.toml")
+    if (out / "summary.json").exists() and old_cfg == cfg and old_seeds == list(seeds):
+        raise JcountError(f"--resume: the run in {out} is already complete "
+                          f"(summary.json exists)")
+    if old_cfg != cfg or old_seeds != list(seeds):
+        diff = [k for k, v in cfg.to_dict().items() if old_cfg.to_dict().get(k) != v]
+        if old_seeds != list(seeds):
+            diff.append(f"seeds {old_seeds} -> {list(seeds)}")
+        raise JcountError(f"--resume: {out}/config.toml is a different run "
+                          f"(differs in: {', '.join(diff)})")
+    return ckpt_path if ckpt_path.exists() else None
+
+
+def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
+              progress: bool = True, stop_after: int | None = None) -> dict:
+    """Pre-train (or load) ``seeds``, train the study's main stage, and write
+    ``out/{config.toml, metrics.npz, summary.json}``. Returns the summary.
+    ``stop_after`` chunks of the main training, raise ``RunInterrupted`` (a test seam)."""
+    seeds = [int(s) for s in seeds]
+    if not seeds:
+        raise JcountError("a run needs at least one seed")
+    if cfg.main is None:
+        raise JcountError("the config has no main training stage")
+    out = Path(out)
+    resume_path = check_out_dir(out, cfg, seeds, resume)
+    ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
+    ckpt = (read_checkpoint(ckpt_path, digest, seeds, cfg, (cfg.main,))
+            if resume_path is not None else None)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JcountError(f"--out {out} cannot be made: {e.strerror}") from None
+    if not (out / "config.toml").exists():
+        with atomic_path(out / "config.toml") as tmp:
+            tmp.write_text(run_config_toml(cfg, seeds))
+    t0 = time.time()
+    params, pre_metrics = pretrain(cfg, seeds, progress=progress)
+    params, metrics = run_stages(cfg, (cfg.main,), len(cfg.pretraining), seeds, params,
+                                 ckpt_path=ckpt_path, digest=digest, resume=ckpt,
+                                 progress=progress, stop_after=stop_after)
+    metrics = {**pre_metrics, **metrics}
+    write_metrics(out / "metrics.npz", cfg, seeds, metrics)
+    summary = summarize(cfg, seeds, metrics, wall_s=time.time() - t0)
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    ckpt_path.unlink(missing_ok=True)
+    return summary
+
+
+def write_metrics(path: Path, cfg: Config, seeds, metrics) -> None:
+    arrays = {f"{stage}/{k}": v for stage, m in metrics.items() for k, v in m.items()}
+    arrays.update(seeds=np.asarray(seeds, np.int64), sets=np.array(TEST_SETS),
+                  skills=np.array(SKILLS), metrics=np.array(evaluation.METRICS),
+                  stages=np.array([s.name for s in cfg.stages]))
+    save_npz(path, arrays)
+
+
+def _final(acc: np.ndarray, metric: int) -> dict[str, float]:
+    """Mean over seeds and numerosities at the last point, standard test set."""
+    last = acc[:, -1, 0, :, :, metric]                                     # [S, 6, 10]
+    return {s: round(float(np.mean(last[:, i])), 4) for i, s in enumerate(SKILLS)}
+
+
+def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
+    main = metrics[cfg.main.name]
+    summary = {
+        "study": cfg.study, "seeds": len(seeds), "seed_list": list(seeds),
+        "scale": cfg.scale, "iterations": cfg.main.iterations,
+        "config_digest": cfg.digest(),
+        "final_number_accuracy": _final(main["accuracy"], 0),
+        "final_answer_accuracy": _final(main["accuracy"], 1),
+        "final_gesture_accuracy": _final(main["accuracy"], 2),
+        "pretraining": {s.name: {"number": _final(metrics[s.name]["accuracy"], 0),
+                                 "gesture": _final(metrics[s.name]["accuracy"], 2)}
+                        for s in cfg.pretraining},
+    }
+    for skill in COUNTING:
+        summary[skill] = summary["final_number_accuracy"][skill]
+    if wall_s is not None:
+        summary["wall_s"] = round(wall_s, 1)
+    if any(math.isnan(v) for v in summary["final_number_accuracy"].values()):
+        raise AssertionError("a final metric is NaN")
+    return summary

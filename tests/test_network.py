@@ -1,0 +1,199 @@
+"""The network and learning: losses by hand, the fast path against the plain one, finite
+differences, the closed gesture loop, and the gesture pre-training mask."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jcount import learning, network
+from jcount.config import NetworkConfig
+from jcount.scene import layouts, render
+from jcount.skills import N_STEPS, targets
+
+SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return render.make_scene()
+
+
+def _batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
+    data = layouts.dataset(jax.random.key(key), 1)
+    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
+                          jnp.asarray(skills, jnp.int32))
+
+
+def _lively(params, recurrent=10.0, gesture=30.0):
+    """Make the gesture output vary from step to step (the closed loop then draws many
+    different hands), as a partly trained network's does."""
+    p = dict(params)
+    p["hidden4"] = dict(params["hidden4"], w=params["hidden4"]["w"] * recurrent,
+                        u=params["hidden4"]["u"] * recurrent)
+    p["gesture"] = dict(params["gesture"], w=params["gesture"]["w"] * gesture)
+    return p
+
+
+def test_shapes_and_glorot_init():
+    net = NetworkConfig()
+    p = network.init_params(jax.random.key(0), net)
+    assert net.flat_size() == 19 * 66 * 7 == 8778
+    assert p["conv"]["w"].shape == (3, 3, 1, 7)
+    assert p["hidden3"]["w"].shape == (8778, 130)
+    assert p["hidden4"]["w"].shape == (132, 135) and p["hidden4"]["u"].shape == (135, 135)
+    assert p["number"]["w"].shape == (135, 11) and p["gesture"]["w"].shape == (135, 7)
+    limit = np.sqrt(6 / (8778 + 130))
+    w3 = np.asarray(p["hidden3"]["w"])
+    assert np.abs(w3).max() <= limit and np.abs(w3).max() > 0.99 * limit
+    assert all(np.all(np.asarray(layer["b"]) == 0) for layer in p.values())
+
+
+def test_zero_network_losses_by_hand(scene):
+    """All weights zero: every step says each word with p = 1/11 and every joint is
+    sigmoid(0) = 0.5, so CE = 15 log 11 per sequence and SSE = sum (0.5 - target)^2."""
+    params = jax.tree.map(jnp.zeros_like, network.init_params(jax.random.key(0), SMALL))
+    batch = _batch()
+    ls, out = learning.losses(params, SMALL, scene, batch, "sum")
+    seqs = learning.sequences(batch)
+    n_seq = 60
+    np.testing.assert_allclose(ls.number, n_seq * N_STEPS * np.log(11), rtol=1e-6)
+    goal = np.asarray(scene.gestures)[np.asarray(seqs.targets.gesture)]      # [60, 15, 7]
+    np.testing.assert_allclose(ls.gesture, np.sum((0.5 - goal) ** 2), rtol=1e-5)
+    mean, _ = learning.losses(params, SMALL, scene, batch, "mean")
+    np.testing.assert_allclose(mean.number, ls.number / n_seq, rtol=1e-6)
+    np.testing.assert_allclose(mean.gesture, ls.gesture / n_seq, rtol=1e-6)
+    # gesture 0.5 everywhere is nearest one fixed posture, so the hand is that one from t=1
+    first = int(out.hand[0, 1])
+    own = np.asarray(seqs.targets.own_hand)
+    assert np.all(np.asarray(out.hand)[own, 0] == render.NO_HAND)
+    assert np.all(np.asarray(out.hand)[own, 1:] == first)
+
+
+def test_closed_loop_draws_the_nearest_posture_of_the_last_gesture(scene):
+    params = _lively(network.init_params(jax.random.key(3), SMALL))  # 7 hands
+    batch = _batch()
+    _, out = learning.losses(params, SMALL, scene, batch)
+    tg = learning.sequences(batch).targets
+    hand, gesture = np.asarray(out.hand), np.asarray(out.gesture)
+    d = ((gesture[:, :, None, :] - np.asarray(scene.gestures)) ** 2).sum(-1)  # [B, 15, 12]
+    nearest = d.argmin(-1)
+    own = np.asarray(tg.own_hand)
+    assert np.all(hand[own, 0] == render.NO_HAND)
+    np.testing.assert_array_equal(hand[own, 1:], nearest[own, :-1])
+    np.testing.assert_array_equal(hand[~own], np.asarray(tg.puppet_hand)[~own])
+    assert len(np.unique(hand[own])) >= 3, "the test needs a lively gesture output"
+
+
+def test_fast_path_equals_plain_path(scene):
+    """The 24-variant encoding gives the plain path's losses, outputs and gradients."""
+    net = NetworkConfig()  # the paper's sizes
+    params = _lively(network.init_params(jax.random.key(5), net))
+    batch = _batch(key=7)
+
+    def grads(fast):
+        def f(p):
+            ls, out = learning.losses(p, net, scene, batch, "sum", fast)
+            return ls.number + 2.0 * ls.gesture, (ls, out)
+        return jax.jit(jax.grad(f, has_aux=True))(params)
+
+    g_fast, (l_fast, o_fast) = grads(True)
+    g_plain, (l_plain, o_plain) = grads(False)
+    np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
+    assert len(np.unique(np.asarray(o_fast.hand))) >= 3
+    np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
+    np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
+    np.testing.assert_allclose(o_fast.logits, o_plain.logits, rtol=1e-5, atol=1e-5)
+    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(g_fast),
+                            jax.tree.leaves(g_plain)):
+        scale = float(jnp.abs(b).max())
+        assert scale > 0, path
+        np.testing.assert_allclose(a, b, rtol=0, atol=2e-5 * scale, err_msg=str(path))
+
+
+def test_gradients_match_finite_differences(scene):
+    """Backpropagation through time (float64, tiny net) against central differences."""
+    with jax.enable_x64(True):
+        p32 = _lively(network.init_params(jax.random.key(11), SMALL), 4.0, 10.0)
+        # A black pixel's convolution is exactly the bias: a zero bias would sit on the
+        # ReLU's kink, where a central difference is not a derivative.
+        p32["conv"] = dict(p32["conv"], b=jnp.full_like(p32["conv"]["b"], 0.05))
+        params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), p32)
+        sc = render.Scene(*(jnp.asarray(a, jnp.float64) for a in scene))
+        batch = _batch(key=4, skills=(1, 3, 5))
+
+        def loss(p):
+            ls, _ = learning.losses(p, SMALL, sc, batch, "sum")
+            return ls.number + ls.gesture
+
+        grad = jax.grad(loss)(params)
+        leaves, tree = jax.tree.flatten(params)
+        keys = jax.random.split(jax.random.key(2), len(leaves))
+        direction = jax.tree.unflatten(tree, [jax.random.normal(k, a.shape, jnp.float64)
+                                              for k, a in zip(keys, leaves)])
+        eps = 1e-6
+        shifted = lambda s: jax.tree.map(lambda a, d: a + s * eps * d, params, direction)  # noqa: E731
+        numeric = (loss(shifted(1.0)) - loss(shifted(-1.0))) / (2 * eps)
+        analytic = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad),
+                                                      jax.tree.leaves(direction)))
+        np.testing.assert_allclose(analytic, numeric, rtol=1e-6)
+        # each layer on its own, so no layer's error hides behind another's
+        for layer in params:
+            d1 = {k: jax.tree.map(lambda a: a * (k == layer), v) for k, v in direction.items()}
+            num = (loss(jax.tree.map(lambda a, d: a + eps * d, params, d1)) -
+                   loss(jax.tree.map(lambda a, d: a - eps * d, params, d1))) / (2 * eps)
+            ana = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad[layer]),
+                                                     jax.tree.leaves(d1[layer])))
+            np.testing.assert_allclose(ana, num, rtol=1e-5, err_msg=layer)
+
+
+def test_gesture_pretraining_mask_leaves_number_layer_bitwise(scene):
+    params = _lively(network.init_params(jax.random.key(8), SMALL))
+    batch = _batch(skills=(0, 1))
+    etas = jnp.asarray([0.3, 0.004], jnp.float32)  # even a nonzero eta_num must not leak
+    step = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas,
+                                               train_number=False)[0])
+    new = step(params)
+    for name in ("w", "b"):
+        assert np.asarray(new["number"][name]).tobytes() == \
+            np.asarray(params["number"][name]).tobytes()
+    for layer in ("conv", "hidden3", "hidden4", "gesture"):
+        assert not np.array_equal(new[layer]["w"], params[layer]["w"]), layer
+    full = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, _batch(skills=(2,)), etas)[0])
+    assert not np.array_equal(full(params)["number"]["w"], params["number"]["w"])
+
+
+def test_sgd_step_is_the_two_rate_update(scene):
+    """params - eta_num grad(L_num) - eta_gest grad(L_gest), the two gradients taken
+    separately."""
+    params = _lively(network.init_params(jax.random.key(9), SMALL))
+    batch = _batch(skills=(3, 4))
+    etas = jnp.asarray([0.01, 0.003], jnp.float32)
+    new, _ = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas))(params)
+    g_num = jax.grad(lambda p: learning.losses(p, SMALL, scene, batch)[0].number)(params)
+    g_ges = jax.grad(lambda p: learning.losses(p, SMALL, scene, batch)[0].gesture)(params)
+    want = jax.tree.map(lambda a, b: -0.01 * a - 0.003 * b, g_num, g_ges)
+    got = jax.tree.map(lambda a, b: a - b, new, params)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        scale = float(jnp.abs(b).max())
+        assert scale > 0
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * scale)
+
+
+def test_targets_drive_the_number_loss(scene):
+    """Cross-entropy is taken at each step's target word (a network that always says the
+    target has a far lower loss than one that always says 0)."""
+    params = jax.tree.map(jnp.zeros_like, network.init_params(jax.random.key(0), SMALL))
+    batch = _batch(skills=(2,))  # recitation: 1, 2, ..., 10, 10, ...
+    tg = targets(batch.layouts.columns, jnp.full((10,), 2))
+    assert np.asarray(tg.number)[0].tolist() == [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 10, 10, 10,
+                                                 10, 10]
+    big = dict(params)
+    big["number"] = {"w": params["number"]["w"], "b": jnp.zeros(11).at[10].set(5.0)}
+    l_zero = learning.losses(params, SMALL, scene, batch)[0].number
+    l_ten = learning.losses(big, SMALL, scene, batch)[0].number
+    # saying 10 with logit +5 wins at the 6 steps whose target is 10, loses at the other 9
+    p10 = np.exp(5) / (np.exp(5) + 10)
+    p_other = 1 / (np.exp(5) + 10)
+    want = 10 * (6 * -np.log(p10) + 9 * -np.log(p_other))
+    np.testing.assert_allclose(l_ten, want, rtol=1e-5)
+    np.testing.assert_allclose(l_zero, 10 * 15 * np.log(11), rtol=1e-6)

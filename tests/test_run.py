@@ -1,0 +1,184 @@
+"""The run: seeds in one program, resume after a kill, determinism, the pre-training cache,
+the Study 3 schedule, outputs and clear errors. One tiny config shared by all tests, so
+each program compiles once."""
+import dataclasses
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jcount import JcountError, run, studies
+from jcount.config import NetworkConfig
+
+
+def tiny(study=3, **net):
+    """Study ``study``'s protocol with a tiny network and 4-iteration stages."""
+    cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
+                               network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
+    shorten = lambda s: dataclasses.replace(s, iterations=4)  # noqa: E731
+    return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
+                               main=shorten(cfg.main))
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    old = os.environ.get("JCOUNT_CACHE")
+    path = tmp_path_factory.mktemp("cache")
+    os.environ["JCOUNT_CACHE"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("JCOUNT_CACHE")
+    else:
+        os.environ["JCOUNT_CACHE"] = old
+
+
+@pytest.fixture(scope="module")
+def study(cache, tmp_path_factory):
+    """An uninterrupted tiny Study 3 of seeds 0 and 1."""
+    out = tmp_path_factory.mktemp("uninterrupted")
+    summary = run.run_study(tiny(), [0, 1], out, progress=False)
+    return out, summary
+
+
+def _metrics(path):
+    with np.load(path / "metrics.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_study_writes_its_files_and_summary(study):
+    out, summary = study
+    assert sorted(os.listdir(out)) == ["config.toml", "metrics.npz", "summary.json"]
+    on_disk = json.loads((out / "summary.json").read_text())
+    assert on_disk == summary
+    for key in ("study", "seeds", "scale", "iterations", "count_point", "count_nopoint",
+                "puppet"):
+        assert key in summary
+    assert summary["study"] == 3 and summary["seeds"] == 2 and summary["iterations"] == 4
+    m = _metrics(out)
+    acc = m["main/accuracy"]                       # [seed, point, set, skill, n, metric]
+    assert acc.shape == (2, 3, 3, 6, 10, 3)
+    assert m["main/iterations"].tolist() == [0, 2, 4]
+    # Study 3 evaluates close and far at every point; the standard set everywhere
+    assert not np.isnan(acc).any()
+    pre = m["gesture_pretraining/accuracy"]
+    assert not np.isnan(pre[:, :, 0]).any()
+    assert np.isnan(pre[:, :-1, 1:]).all() and not np.isnan(pre[:, -1, 1:]).any()
+    mean = float(np.mean(acc[:, -1, 0, 3, :, 0]))
+    assert summary["count_point"] == pytest.approx(mean, abs=1e-4)
+    # the main training starts where pre-training ended: same network, fresh test set
+    assert m["main/loss"].shape == (2, 4, 2) and np.isfinite(m["main/loss"]).all()
+
+
+def test_seed_in_a_batch_equals_seed_alone(study, cache, tmp_path):
+    out, _ = study
+    alone = run.run_study(tiny(), [1], tmp_path / "alone", progress=False)
+    both, one = _metrics(out), _metrics(tmp_path / "alone")
+    for key in ("main/accuracy", "recitation_pretraining/accuracy", "main/skills"):
+        np.testing.assert_array_equal(both[key][1], one[key][0], err_msg=key)
+    np.testing.assert_allclose(both["main/loss"][1], one["main/loss"][0], rtol=1e-5)
+    assert alone["seed_list"] == [1]
+
+
+def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
+    out, summary = study
+    cfg = tiny()
+    with pytest.raises(run.RunInterrupted):
+        run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=1)
+    assert sorted(os.listdir(tmp_path)) == ["config.toml"]  # no half-written results
+    ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
+    assert ckpt.exists()
+    with pytest.raises(JcountError, match="already holds a run"):
+        run.run_study(cfg, [0, 1], tmp_path, progress=False)
+    resumed = run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+    a, b = _metrics(out), _metrics(tmp_path)
+    assert sorted(a) == sorted(b)
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    drop = lambda s: {k: v for k, v in s.items() if k != "wall_s"}  # noqa: E731
+    assert drop(resumed) == drop(summary)
+    assert not ckpt.exists()
+    with pytest.raises(JcountError, match="already complete"):
+        run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+
+
+def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
+    out, _ = study
+
+    def no_training(*a, **k):
+        raise AssertionError("pre-training should come from the cache")
+    monkeypatch.setattr(run, "run_stages", no_training)
+    params, metrics = run.pretrain(tiny(), [0, 1], progress=False)   # cached by `study`
+    again, metrics2 = run.pretrain(tiny(), [1, 0], progress=False)   # in any order
+    for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a[::-1], b)
+    np.testing.assert_array_equal(metrics["gesture_pretraining"]["accuracy"][::-1],
+                                  metrics2["gesture_pretraining"]["accuracy"])
+    monkeypatch.undo()
+    # A fresh run of seed 0 alone gives, bit for bit, the metrics seed 0 got in the
+    # two-seed program (and the same again when repeated).
+    keys = run.seed_keys([0])
+    cfg = tiny()
+    p0 = run.init_params(cfg, keys)
+    stage = cfg.pretraining[0]
+    ck = tmp_path / "ck.npz"
+    _, m1 = run.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
+    _, m2 = run.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
+    for k in m1[stage.name]:
+        np.testing.assert_array_equal(m1[stage.name][k], m2[stage.name][k])
+    np.testing.assert_array_equal(m1[stage.name]["accuracy"][0],
+                                  _metrics(out)["gesture_pretraining/accuracy"][0])
+
+
+def test_study3_schedule():
+    sched = jnp.asarray(studies.STUDY3_SCHEDULE, jnp.float32)
+    np.testing.assert_allclose(run.schedule_probs(sched, 0, 1050), [0.4, 0.0, 0.6])
+    np.testing.assert_allclose(run.schedule_probs(sched, 1049, 1050), [0.81, 0.09, 0.10],
+                               rtol=1e-6)
+    np.testing.assert_allclose(run.schedule_probs(sched, 1049 / 2, 1050),
+                               [0.605, 0.045, 0.35], rtol=1e-6)
+
+
+def test_study3_draws_counting_skills(study):
+    out, _ = study
+    skills = _metrics(out)["main/skills"]                 # [seed, iteration, sub-batch]
+    assert (skills[..., :3] == [0, 1, 2]).all()
+    assert set(np.unique(skills[..., 3])) <= {3, 5}       # count_nopoint has p ~ 0 early
+
+
+def test_resume_errors_name_the_problem(study, tmp_path):
+    cfg = tiny()
+    with pytest.raises(JcountError, match="nothing to resume"):
+        run.run_study(cfg, [0], tmp_path / "none", resume=True, progress=False)
+    # a mismatched config
+    with pytest.raises(run.RunInterrupted):
+        run.run_study(cfg, [0, 1], tmp_path / "r", progress=False, stop_after=1)
+    other = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, eta_num=0.5))
+    with pytest.raises(JcountError, match="different run.*main"):
+        run.run_study(other, [0, 1], tmp_path / "r", resume=True, progress=False)
+    with pytest.raises(JcountError, match="different run.*seeds"):
+        run.run_study(cfg, [0, 1, 2], tmp_path / "r", resume=True, progress=False)
+    # a corrupt checkpoint
+    ckpt, _ = run._run_dir_checkpoint(tmp_path / "r", cfg, [0, 1])
+    ckpt.write_bytes(b"PK\x03\x04 not really a zip")
+    with pytest.raises(JcountError, match="checkpoint .* corrupt"):
+        run.run_study(cfg, [0, 1], tmp_path / "r", resume=True, progress=False)
+    assert sorted(os.listdir(tmp_path / "r")) == ["config.toml"]
+    # a checkpoint of another run
+    params = run.init_params(cfg, run.seed_keys([0, 1]))
+    run.write_checkpoint(ckpt, "someone-else", [0, 1],
+                         run.Checkpoint(0, 1, params, {}))
+    with pytest.raises(JcountError, match="another config"):
+        run.run_study(cfg, [0, 1], tmp_path / "r", resume=True, progress=False)
+
+
+def test_bad_run_arguments(cache, tmp_path):
+    with pytest.raises(JcountError, match="at least one seed"):
+        run.run_study(tiny(), [], tmp_path, progress=False)
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    with pytest.raises(JcountError, match="is a file"):
+        run.run_study(tiny(), [0], blocker, progress=False)
+    assert blocker.read_text() == "keep me"
