@@ -110,8 +110,8 @@ def format_table(result: dict) -> str:
     p = result["study2_paper_projection_s"]
     lines += ["", "evaluation (3000 test sequences): " +
               ", ".join(f"{k} seed(s) {v} s" for k, v in ev.items()),
-              f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
-              f"iterations + {p['evaluations']} evaluations = {p['seconds'] / 3600:.2f} h"]
+              (f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
+               f"iterations + {p['evaluations']} evaluations = {p['seconds'] / 3600:.2f} h")]
     return "\n".join(lines)
 
 

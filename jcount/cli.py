@@ -60,6 +60,7 @@ def _cmd_pretrain(args: argparse.Namespace) -> None:
 
 def _cmd_study(args: argparse.Namespace) -> None:
     import json
+
     from jcount import run, studies
     cfg = studies.study_config(args.study, args.scale)
     out = args.out or f"results/study{args.study}-{args.scale}"

@@ -11,9 +11,10 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import tomllib
 
 from jcount import JcountError
 from jcount.scene import camera

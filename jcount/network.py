@@ -47,7 +47,7 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
     flat = net.flat_size()
     keys = dict(zip(("conv", "hidden3", "hidden4", "context", "number", "gesture"),
                     jax.random.split(key, 6)))
-    z = lambda n: jnp.zeros((n,), jnp.float32)  # noqa: E731
+    z = lambda n: jnp.zeros((n,), jnp.float32)
     return {
         "conv": {"w": _glorot(keys["conv"], (k, k, 1, net.filters), k * k, k * k * net.filters),
                  "b": z(net.filters)},
@@ -149,6 +149,6 @@ def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.A
     h0 = jnp.zeros((batch, net.hidden4), params["hidden4"]["b"].dtype)
     seen0 = jnp.full((batch,), render.NO_HAND, jnp.int32)                  # nothing at t = 0
     _, (logits, gesture, hand) = jax.lax.scan(step, (h0, seen0), tg.puppet_hand.T)
-    swap = lambda a: jnp.swapaxes(a, 0, 1)  # noqa: E731  [15, B, ...] -> [B, 15, ...]
+    swap = lambda a: jnp.swapaxes(a, 0, 1)
     return Outputs(swap(logits), swap(gesture), swap(hand))
 

@@ -26,7 +26,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount import JcountError, config as config_mod, evaluation, learning, network
+from jcount import JcountError, evaluation, learning, network
+from jcount import config as config_mod
 from jcount.config import Config, StageConfig
 from jcount.io import atomic_path
 from jcount.scene import layouts, render
@@ -176,9 +177,8 @@ def unflatten_params(arrays: dict, like, prefix: str = "params", where: str = "f
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
 
 
 def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
@@ -187,7 +187,7 @@ def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
             return {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise JcountError(f"{what} {path} does not exist") from None
-    except Exception as e:  # zipfile.BadZipFile, ValueError, OSError, EOFError ...
+    except Exception as e:  # noqa: BLE001  (BadZipFile, ValueError, OSError, EOFError...)
         raise JcountError(f"{what} {path} is corrupt or unreadable "
                           f"({type(e).__name__}: {e}); delete it to start over") from None
 
@@ -263,7 +263,7 @@ def _progress(total: int, desc: str, enabled: bool):
 def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     """The bar's note: current accuracies (standard test set, mean over seeds) of the
     skills the stage is learning: pointing's gesture, recitation's and counting's number."""
-    mean = lambda skill, metric: float(np.nanmean(acc[:, 0, SKILLS.index(skill), :, metric]))  # noqa: E731
+    mean = lambda skill, metric: float(np.nanmean(acc[:, 0, SKILLS.index(skill), :, metric]))
     parts = [f"point {mean('pointing', 2):.2f}"]
     if stage.train_number:
         if "recitation" in stage.skills:
@@ -374,7 +374,7 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
                                      digest=digest, resume=resume, progress=progress,
                                      stop_after=stop_after)
         for i, s in enumerate(missing):
-            arrays = flatten_params(jax.tree.map(lambda a: a[i], params))
+            arrays = flatten_params(jax.tree.map(lambda a, i=i: a[i], params))
             for stage, m in metrics.items():
                 arrays.update({f"metrics/{stage}/{k}": (v[i] if k != "iterations" else v)
                                for k, v in m.items()})
@@ -431,7 +431,7 @@ def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> Path | None:
     from (None: start the main training afresh)."""
     if out.exists() and not out.is_dir():
         raise JcountError(f"--out {out} is a file, not a folder")
-    ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
+    ckpt_path, _ = _run_dir_checkpoint(out, cfg, seeds)
     if not resume:
         held = [f for f in RUN_FILES if (out / f).exists()]
         if held:

@@ -65,7 +65,7 @@ def targets(columns: jax.Array, skill: jax.Array) -> Targets:
     t = jnp.arange(N_STEPS)                                  # [15]
     n = layouts.numerosity(columns)[:, None]                 # [B, 1]
     order = layouts.ball_columns(columns)                    # [B, 11] c_1..c_n, then 11
-    take = lambda i: jnp.take_along_axis(order, jnp.minimum(i, 10), axis=1)  # noqa: E731
+    take = lambda i: jnp.take_along_axis(order, jnp.minimum(i, 10), axis=1)
 
     counts = jnp.asarray(_COUNTS)[skill][:, None]
     recites = jnp.asarray(_RECITES)[skill][:, None]

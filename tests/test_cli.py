@@ -44,7 +44,7 @@ def test_failed_render_keeps_the_old_file(tmp_path, monkeypatch):
 
 def test_bad_seed_is_rejected_by_the_parser():
     r = subprocess.run([sys.executable, "-m", "jcount.cli", "scene", "--seed", "-1"],
-                       capture_output=True, text=True)
+                       check=False, capture_output=True, text=True)
     assert r.returncode == 2 and "--seed" in r.stderr and "must be >= 0" in r.stderr
 
 
@@ -52,10 +52,9 @@ def test_atomic_path_replaces_only_on_success(tmp_path):
     from jcount.io import atomic_path
     out = tmp_path / "metrics.txt"
     out.write_text("old")
-    with pytest.raises(ValueError):
-        with atomic_path(out) as tmp:
-            tmp.write_text("half written")
-            raise ValueError("killed mid-write")
+    with pytest.raises(ValueError), atomic_path(out) as tmp:
+        tmp.write_text("half written")
+        raise ValueError("killed mid-write")
     assert out.read_text() == "old" and os.listdir(tmp_path) == ["metrics.txt"]
     with atomic_path(out) as tmp:
         tmp.write_text("new")

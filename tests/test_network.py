@@ -131,14 +131,15 @@ def test_gradients_match_finite_differences(scene):
         direction = jax.tree.unflatten(tree, [jax.random.normal(k, a.shape, jnp.float64)
                                               for k, a in zip(keys, leaves)])
         eps = 1e-6
-        shifted = lambda s: jax.tree.map(lambda a, d: a + s * eps * d, params, direction)  # noqa: E731
+        shifted = lambda s: jax.tree.map(lambda a, d: a + s * eps * d, params, direction)
         numeric = (loss(shifted(1.0)) - loss(shifted(-1.0))) / (2 * eps)
         analytic = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad),
                                                       jax.tree.leaves(direction)))
         np.testing.assert_allclose(analytic, numeric, rtol=1e-6)
         # each layer on its own, so no layer's error hides behind another's
         for layer in params:
-            d1 = {k: jax.tree.map(lambda a: a * (k == layer), v) for k, v in direction.items()}
+            d1 = {k: jax.tree.map(lambda a, on=float(k == layer): a * on, v)
+                  for k, v in direction.items()}
             num = (loss(jax.tree.map(lambda a, d: a + eps * d, params, d1)) -
                    loss(jax.tree.map(lambda a, d: a - eps * d, params, d1))) / (2 * eps)
             ana = sum(jnp.vdot(g, d) for g, d in zip(jax.tree.leaves(grad[layer]),

@@ -18,7 +18,7 @@ def tiny(study=3, **net):
     """Study ``study``'s protocol with a tiny network and 4-iteration stages."""
     cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
-    shorten = lambda s: dataclasses.replace(s, iterations=4)  # noqa: E731
+    shorten = lambda s: dataclasses.replace(s, iterations=4)
     return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
                                main=shorten(cfg.main))
 
@@ -97,7 +97,7 @@ def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     assert sorted(a) == sorted(b)
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    drop = lambda s: {k: v for k, v in s.items() if k != "wall_s"}  # noqa: E731
+    drop = lambda s: {k: v for k, v in s.items() if k != "wall_s"}
     assert drop(resumed) == drop(summary)
     assert not ckpt.exists()
     with pytest.raises(JcountError, match="already complete"):

@@ -31,7 +31,7 @@ TABLE_CENTRE_Y = 0.10         # the nearest row is centred in front of the right
 PITCH_DEG = -kinematics.EYE_TILT_DEG  # looking down
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _extrinsics() -> tuple[np.ndarray, np.ndarray]:
     p = np.deg2rad(PITCH_DEG)
     z_c = np.array([-np.cos(p), 0.0, -np.sin(p)])  # optical axis: ahead (-x) and down
@@ -46,7 +46,7 @@ def to_camera(points) -> np.ndarray:
     return (np.asarray(points, float) - centre) @ rot.T
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _principal_point() -> tuple[float, float]:
     # cy puts the nearest row's centre line at NEAR_ROW_V; a row on the table at fixed
     # distance projects to one image row because the camera has no roll or yaw.
@@ -72,7 +72,7 @@ def pixel_ray(u: float, v: float) -> np.ndarray:
     return d / np.linalg.norm(d)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ball_centres() -> np.ndarray:
     """Root-frame ball centres [5 rows, 11 columns, 3]: row r at ROW_FORWARD[r] ahead, the
     lateral position where the camera sees it at COLUMN_U."""

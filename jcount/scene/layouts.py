@@ -7,7 +7,8 @@ pointing never repeats. Images are rendered from a layout and a render key on de
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp

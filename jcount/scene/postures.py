@@ -42,7 +42,7 @@ def tip_targets() -> np.ndarray:
     return np.stack([uv[0, :, 0], uv[0, :, 1] + radius[0] + TIP_GAP_PX], axis=-1)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def tip_points() -> np.ndarray:
     """Root-frame fingertip targets [11, 3]: on the camera ray through ``tip_targets``,
     ``POINT_DISTANCE`` from the column's lowest-row ball."""
@@ -117,7 +117,7 @@ def data_path() -> str:
     return str(resources.files("jcount.scene") / "data" / _DATA)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def posture_table() -> np.ndarray:
     """The shipped 12 x 7 table of joint angles [deg]."""
     table = np.loadtxt(data_path(), delimiter=",", skiprows=1,

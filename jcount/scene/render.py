@@ -57,7 +57,7 @@ def _ball_sprite(u: float, v: float, radius: float) -> np.ndarray:
     return shade.reshape(H, s, W, s).mean(axis=(1, 3))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def ball_sprites() -> np.ndarray:
     """[5, 11, H, W] float32: one shaded ball at each of the 55 positions."""
     uv, radius = camera.ball_pixels()
@@ -107,7 +107,7 @@ def hand_image(q_arm_deg) -> np.ndarray:
     return np.max([_capsule(*part) for part in hand_parts(q_arm_deg)], axis=0)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def hand_images() -> np.ndarray:
     """[12, H, W] float32: the hand of each pointing posture; base (index 11) draws none."""
     table = postures.posture_table()
@@ -123,7 +123,7 @@ def trigger_line() -> np.ndarray:
     return line
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _scene_numpy() -> tuple[np.ndarray, ...]:
     return ball_sprites(), hand_images(), trigger_line(), postures.gesture_targets()
 
