@@ -2,9 +2,9 @@
 
 A run is a list of stages for a set of seeds. All seeds are one program: the per-seed
 functions (a chunk of ``eval_every`` SGD iterations as one ``lax.scan``; an evaluation on
-a test set) are written once and batched over the seed axis with ``jax.vmap`` inside one
-``jax.jit``. Between chunks the host evaluates, updates the progress bar and writes an
-atomic checkpoint, so a killed run resumes where it stopped and ends bit-identical to an
+a test set) are written once and batched over the seed axis inside one ``jax.jit``
+(``over_seeds``: ``lax.map`` or ``jax.vmap``, chosen by measurement). Between chunks the
+host evaluates, updates the progress bar and writes an atomic checkpoint, so a killed run resumes where it stopped and ends bit-identical to an
 uninterrupted one (every step is a pure function of the parameters, the iteration number
 and the seed's data).
 
@@ -93,8 +93,9 @@ def schedule_probs(schedule: jax.Array, iteration, length) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=32)
-def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True):
-    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all seeds.
+def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True, batch: int | None = None):
+    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all seeds
+    (``batch``: how the seed axis is batched, see ``over_seeds``).
 
     Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule)`` ->
     ``(params, losses [S, n, 2], skills [S, n, n_sub])``."""
@@ -120,18 +121,39 @@ def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True):
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
     def chunk(params, scene, train, start, etas, keys, schedule):
-        params, (ls, skills) = jax.vmap(one_seed, (0, None, 0, None, 0, 0, None))(
-            params, scene, train, start, etas, keys, schedule)
+        per_seed = lambda xs: one_seed(xs[0], scene, xs[1], start, xs[2], xs[3], schedule)  # noqa: E731
+        params, (ls, skills) = over_seeds(per_seed, (params, train, etas, keys), batch)
         return params, ls, skills
     return jax.jit(chunk)
 
 
 @functools.lru_cache(maxsize=32)
-def make_evaluate(cfg: Config):
+def make_evaluate(cfg: Config, batch: int | None = None):
     """A jitted program: accuracies [S, 6, 10, 3] of all seeds on a test set."""
     net = cfg.network
-    return jax.jit(jax.vmap(lambda p, scene, test: evaluation.evaluate(p, net, scene, test),
-                            (0, None, 0)))
+
+    def evaluate(params, scene, test):
+        return over_seeds(lambda xs: evaluation.evaluate(xs[0], net, scene, xs[1]),
+                          (params, test), batch)
+    return jax.jit(evaluate)
+
+
+# How the seed axis is batched inside the one jitted program: ``lax.map`` over seeds one
+# at a time (None), or ``jax.vmap`` over groups of this many. Measured on 2 CPU cores
+# (docs/design.md): mapping one seed at a time is faster than vmap, whose batched
+# convolutions and larger temporaries do not fit the caches. Results agree either way.
+SEED_BATCH: int | None = None
+
+
+def over_seeds(f, xs, batch: int | None = None):
+    """``f`` applied to every seed's slice of ``xs`` (leading seed axis), in one program."""
+    batch = SEED_BATCH if batch is None else batch
+    n = jax.tree.leaves(xs)[0].shape[0]
+    if batch is None or batch <= 1:
+        return jax.lax.map(f, xs)
+    if batch >= n:
+        return jax.vmap(f)(xs)
+    return jax.lax.map(f, xs, batch_size=batch)
 
 
 # ---------------------------------------------------------------------------------------
@@ -277,7 +299,8 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
-               progress: bool = True, stop_after: int | None = None, fast: bool = True):
+               progress: bool = True, stop_after: int | None = None, fast: bool = True,
+               seed_batch: int | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` from ``params``; checkpoint after every chunk. Returns
     ``(params, metrics)``, metrics per stage name."""
@@ -285,7 +308,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     n = len(seeds)
     scene = render.make_scene()
     train = training_sets(cfg, keys)
-    evaluate = make_evaluate(cfg)
+    seed_batch = SEED_BATCH if seed_batch is None else seed_batch
+    evaluate = make_evaluate(cfg, seed_batch)
     metrics = dict(resume.metrics) if resume else {}
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
     if resume:
@@ -301,7 +325,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             bar.set_description(stage.name)
             n_chunks = stage.iterations // cfg.eval_every
             tests = test_sets(cfg, keys, stage_offset + si)
-            chunk = make_chunk(cfg, stage, fast)
+            chunk = make_chunk(cfg, stage, fast, seed_batch)
             etas = jnp.broadcast_to(jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32),
                                     (n, 2))
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None

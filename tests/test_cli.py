@@ -59,3 +59,26 @@ def test_atomic_path_replaces_only_on_success(tmp_path):
     with atomic_path(out) as tmp:
         tmp.write_text("new")
     assert out.read_text() == "new" and os.listdir(tmp_path) == ["metrics.txt"]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["study", "4"], "unknown study '4'"),
+    (["study", "2", "--seeds", "0"], "--seeds: must be >= 1"),
+    (["study", "2", "--scale", "huge"], "invalid choice: 'huge'"),
+    (["pretrain", "--seeds", "-2"], "must be >= 0"),
+])
+def test_bad_run_arguments_are_rejected(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_study_refuses_to_overwrite_or_resume_nothing(tmp_path, capsys):
+    """Both are caught before anything is compiled or written."""
+    (tmp_path / "summary.json").write_text('{"old": "results"}')
+    assert cli.main(["study", "1", "--out", str(tmp_path), "--quiet"]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (tmp_path / "summary.json").read_text() == '{"old": "results"}'
+    assert cli.main(["study", "1", "--out", str(tmp_path / "new"), "--resume"]) == 2
+    assert "nothing to resume" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()

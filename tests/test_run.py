@@ -132,6 +132,20 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
                                   _metrics(out)["gesture_pretraining/accuracy"][0])
 
 
+def test_vmapped_seeds_equal_mapped_seeds(cache, tmp_path):
+    """The seed axis batched by jax.vmap gives what lax.map over seeds gives."""
+    cfg = tiny()
+    stage = cfg.pretraining[1]
+    p0 = run.init_params(cfg, run.seed_keys([0, 1]))
+    kw = dict(ckpt_path=tmp_path / "ck.npz", digest="d", progress=False)
+    pm, mm = run.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=1, **kw)
+    pv, mv = run.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=2, **kw)
+    np.testing.assert_array_equal(mm[stage.name]["accuracy"], mv[stage.name]["accuracy"])
+    np.testing.assert_allclose(mm[stage.name]["loss"], mv[stage.name]["loss"], rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(pm), jax.tree.leaves(pv)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_study3_schedule():
     sched = jnp.asarray(studies.STUDY3_SCHEDULE, jnp.float32)
     np.testing.assert_allclose(run.schedule_probs(sched, 0, 1050), [0.4, 0.0, 0.6])
