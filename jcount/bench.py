@@ -1,11 +1,13 @@
 """``jcount bench``: throughput of the main training (Study 2's batch of 60) and of the
-evaluation, for 1 seed and for many seeds in one program, fast path beside plain path,
-measured in one run. Prints a table (or JSON) and the projected wall time of Study 2 at
+evaluation, for 1 seed and for many seeds in one program, the fast paths ("local": plain
+image + local corrections; "variants": 24 full encodings per layout) beside the plain
+path, measured in one run. Prints a table (or JSON) and the projected wall time of Study 2 at
 the paper's scale."""
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import platform
 import time
 
@@ -16,13 +18,14 @@ from jcount import run, studies
 from jcount.scene import render
 
 
-def _time_chunk(cfg, stage, n_seeds: int, fast: bool, repeats: int) -> tuple[float, float]:
+def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
+                seed_batch: int | None = None) -> tuple[float, float]:
     """(compile + first call seconds, seconds per chunk of ``cfg.eval_every`` iterations)."""
     keys = run.seed_keys(range(n_seeds))
     params = run.init_params(cfg, keys)
     train = run.training_sets(cfg, keys)
     scene = render.make_scene()
-    chunk = run.make_chunk(cfg, stage, fast)
+    chunk = run.make_chunk(cfg, stage, path, seed_batch)
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
     sched = jnp.zeros((2, 3), jnp.float32)
     t = time.perf_counter()
@@ -51,16 +54,33 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     return (time.perf_counter() - t) / repeats
 
 
-def flops_per_iteration(cfg, n_sequences: int, fast: bool) -> float:
-    """Multiply-adds x 2 of one SGD iteration (forward + backward ~ 3x forward), counted
-    from the shapes: the encoder (conv and Hidden 3) and the recurrent part."""
+def _encoder_macs(net, h: int, w: int) -> int:
+    """Multiply-adds of conv + Hidden 3 for an h x w image region."""
+    ch, cw = h - net.kernel + 1, w - net.kernel + 1
+    cells = (ch // net.pool) * (cw // net.pool)
+    return ch * cw * net.filters * net.kernel ** 2 + cells * net.filters * net.hidden3
+
+
+def flops_per_iteration(cfg, n_sequences: int, path: str) -> float:
+    """FLOPs (2 x multiply-adds; backward counted as 2x forward) of one SGD iteration,
+    from the shapes: the encoder and the recurrent part."""
+    from jcount import network
+    from jcount.scene import camera
     net = cfg.network
-    ch, cw = net.conv_shape()
-    conv = ch * cw * net.filters * net.kernel ** 2
-    hidden3 = net.flat_size() * net.hidden3
-    encodings = (10 * 24) if fast else n_sequences * 15
+    full = _encoder_macs(net, camera.HEIGHT, camera.WIDTH)
+    if path == "plain":
+        enc = n_sequences * 15 * full
+    elif path == "variants":
+        enc = 10 * 24 * full
+    else:
+        line_box, hand_boxes, joint = network.variant_boxes(net)
+        k, p = net.kernel, net.pool
+        region = lambda b: 2 * _encoder_macs(  # noqa: E731  (with and without overlay)
+            net, (b[1] - b[0]) * p + k - 1, (b[3] - b[2]) * p + k - 1)
+        boxes = [line_box, *hand_boxes] + [b for _, b in joint]
+        enc = 10 * (full + sum(region(b) for b in boxes if b is not None))
     rec = n_sequences * 15 * (net.hidden4 * (net.hidden3 + 2 + net.hidden4 + 11 + 7))
-    return 2.0 * 3.0 * (encodings * (conv + hidden3) + rec)
+    return 2.0 * 3.0 * (enc + rec)
 
 
 def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
@@ -70,19 +90,26 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
                               main=dataclasses.replace(cfg.main, iterations=iterations))
     stage = cfg.main
     batch = stage.n_sub_batches * 10
+    cases = [("local", 1, None), ("variants", 1, None)]
+    if plain:
+        cases.append(("plain", 1, None))
+    cases += [("local", many, None), ("local", many, many), ("variants", many, None)]
+    if plain:
+        cases.append(("plain", many, None))
     rows = []
-    for n_seeds in (1, many):
-        for fast in ((True, False) if plain else (True,)):
-            first, per_chunk = _time_chunk(cfg, stage, n_seeds, fast, repeats=2)
-            rate = n_seeds * iterations / per_chunk
-            gflop = flops_per_iteration(cfg, batch, fast) / 1e9
-            rows.append({"path": "fast" if fast else "plain", "seeds": n_seeds,
-                         "seed_it_per_s": round(rate, 2), "compile_s": round(first, 1),
-                         "gflop_per_seed_it": round(gflop, 2),
-                         "gflop_per_s": round(rate * gflop, 1)})
+    for path, n_seeds, seed_batch in cases:
+        first, per_chunk = _time_chunk(cfg, stage, n_seeds, path, repeats=2,
+                                       seed_batch=seed_batch)
+        rate = n_seeds * iterations / per_chunk
+        gflop = flops_per_iteration(cfg, batch, path) / 1e9
+        rows.append({"path": path, "seeds": n_seeds,
+                     "batching": "vmap" if seed_batch else "lax.map",
+                     "seed_it_per_s": round(rate, 2), "compile_s": round(first, 1),
+                     "gflop_per_seed_it": round(gflop, 3),
+                     "gflop_per_s": round(rate * gflop, 1)})
     ev1 = _time_eval(studies.study_config(2, "paper"), 1, 2)
     evn = _time_eval(studies.study_config(2, "paper"), many, 1)
-    fast_many = next(r for r in rows if r["path"] == "fast" and r["seeds"] == many)
+    fast_many = next(r for r in rows if r["path"] == "local" and r["seeds"] == many)
     paper = studies.study_config(2, "paper")
     iters = sum(s.iterations for s in paper.stages)
     points = sum(s.iterations // paper.eval_every + 1 for s in paper.stages)
@@ -90,6 +117,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
     projected = iters * many / fast_many["seed_it_per_s"] + (points + extra) * evn
     return {
         "machine": {"cpu": platform.processor() or platform.machine(),
+                    "cores": os.cpu_count(),
                     "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
         "batch": batch, "iterations_per_chunk": iterations,
         "training": rows,
@@ -101,11 +129,12 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
 
 
 def format_table(result: dict) -> str:
-    lines = ["| path | seeds | seed-it/s | GFLOP/seed-it | GFLOP/s | compile s |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | compile s |",
+             "|---|---|---|---|---|---|---|"]
     for r in result["training"]:
-        lines.append(f"| {r['path']} | {r['seeds']} | {r['seed_it_per_s']} | "
-                     f"{r['gflop_per_seed_it']} | {r['gflop_per_s']} | {r['compile_s']} |")
+        lines.append(f"| {r['path']} | {r['seeds']} | {r['batching']} | "
+                     f"{r['seed_it_per_s']} | {r['gflop_per_seed_it']} | {r['gflop_per_s']} "
+                     f"| {r['compile_s']} |")
     ev = result["evaluation_s"]
     p = result["study2_paper_projection_s"]
     lines += ["", "evaluation (3000 test sequences): " +

@@ -59,23 +59,23 @@ def sequence_losses(out: network.Outputs, tg: Targets, scene: render.Scene):
 
 
 def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
-           reduction: str = "sum", fast: bool = True) -> tuple[Losses, network.Outputs]:
+           reduction: str = "sum", path: str = "local") -> tuple[Losses, network.Outputs]:
     seqs = sequences(batch)
     out = network.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
-                         fast=fast)
+                         path=path)
     ce, sse = sequence_losses(out, seqs.targets, scene)
     reduce = jnp.sum if reduction == "sum" else jnp.mean
     return Losses(reduce(ce), reduce(sse)), out
 
 
 def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,
-             *, train_number: bool = True, reduction: str = "sum", fast: bool = True):
+             *, train_number: bool = True, reduction: str = "sum", path: str = "local"):
     """One SGD update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, losses).
 
     With ``train_number`` False (gesture pre-training) the Number output layer is not
     touched at all, so it stays bitwise unchanged."""
     def objective(p):
-        ls, _ = losses(p, net, scene, batch, reduction, fast)
+        ls, _ = losses(p, net, scene, batch, reduction, path)
         return etas[0] * ls.number + etas[1] * ls.gesture, ls
 
     grads, ls = jax.grad(objective, has_aux=True)(params)

@@ -16,10 +16,12 @@ Two ways to get Hidden 3's input, equal up to rounding:
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jcount.config import NetworkConfig
 from jcount.scene import postures, render
@@ -68,17 +70,7 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
 
 def encode(params: Params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     """Hidden 3's pre-activation of images [N, H, W] -> [N, hidden3]."""
-    x = images[..., None]                                                  # [N, H, W, 1]
-    conv = jax.lax.conv_general_dilated(
-        x, params["conv"]["w"], (1, 1), "VALID",
-        dimension_numbers=("NHWC", "HWIO", "NHWC")) + params["conv"]["b"]
-    a = ACTIVATION_FNS[net.conv_activation](conv)                          # [N, 38, 132, F]
-    p = net.pool
-    ph, pw = net.pooled_shape()
-    # Max pooling as a reshape and a max: its gradient is far cheaper on XLA:CPU than
-    # reduce_window's select-and-scatter.
-    a = a[:, :ph * p, :pw * p].reshape(a.shape[0], ph, p, pw, p, net.filters)
-    pooled = a.max(axis=(2, 4))                                            # [N, 19, 66, F]
+    pooled = _pooled(params, net, images)                                  # [N, 19, 66, F]
     flat = pooled.reshape(pooled.shape[0], -1)                             # [N, 8778]
     return flat @ params["hidden3"]["w"] + params["hidden3"]["b"]
 
@@ -113,18 +105,115 @@ def _elman_step(params: Params, net: NetworkConfig, h4, pre3, trigger):
     return h4, logits, gesture
 
 
+PATHS = ("local", "variants", "plain")
+
+
+def _pool_box(support: np.ndarray, net: NetworkConfig) -> tuple[int, int, int, int] | None:
+    """Pooled cells (r0, r1, c0, c1) whose receptive field touches ``support`` [H, W]."""
+    k, p = net.kernel, net.pool
+    ph, pw = net.pooled_shape()
+    ch, cw = net.conv_shape()
+    touched = np.zeros((ch, cw), bool)                 # conv outputs that see the overlay
+    for i in range(k):
+        for j in range(k):
+            touched |= support[i:i + ch, j:j + cw]
+    cells = touched[:ph * p, :pw * p].reshape(ph, p, pw, p).any(axis=(1, 3))
+    if not cells.any():
+        return None
+    rows, cols = np.nonzero(cells.any(axis=1))[0], np.nonzero(cells.any(axis=0))[0]
+    return int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+
+
+def _overlaps(a, b) -> bool:
+    return (a is not None and b is not None and a[0] < b[1] and b[0] < a[1]
+            and a[2] < b[3] and b[2] < a[3])
+
+
+@functools.lru_cache(maxsize=None)
+def variant_boxes(net: NetworkConfig):
+    """Static plan of the local path: the pooled-cell box that the trigger line changes,
+    the box each hand changes, and the (line, hand) pairs whose boxes overlap, for which
+    the correction is computed jointly over the union box (so the sum stays exact)."""
+    _, hands, line, _ = render._scene_numpy()
+    line_box = _pool_box(line > 0, net)
+    hand_boxes = tuple(_pool_box(h > 0, net) for h in hands)
+    joint = {}
+    for h, box in enumerate(hand_boxes):
+        if _overlaps(box, line_box):
+            joint[h] = (min(box[0], line_box[0]), max(box[1], line_box[1]),
+                        min(box[2], line_box[2]), max(box[3], line_box[3]))
+    return line_box, hand_boxes, tuple(sorted(joint.items()))
+
+
+def _pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
+    """conv -> activation -> max pool of images [N, h, w] -> [N, h', w', F]."""
+    conv = jax.lax.conv_general_dilated(
+        images[..., None], params["conv"]["w"], (1, 1), "VALID",
+        dimension_numbers=("NHWC", "HWIO", "NHWC")) + params["conv"]["b"]
+    a = ACTIVATION_FNS[net.conv_activation](conv)
+    p = net.pool
+    ph, pw = a.shape[1] // p, a.shape[2] // p
+    # Max pooling as a reshape and a max: its gradient is far cheaper on XLA:CPU than
+    # reduce_window's select-and-scatter.
+    a = a[:, :ph * p, :pw * p].reshape(a.shape[0], ph, p, pw, p, a.shape[3])
+    return a.max(axis=(2, 4))
+
+
+def _correction(params, net, balls, overlay, box):
+    """Hidden 3 pre-activation change [L, hidden3] when ``overlay`` [H, W] is added to the
+    ball images [L, H, W] (then clipped), computed on the pooled cells of ``box`` alone."""
+    r0, r1, c0, c1 = box
+    k, p = net.kernel, net.pool
+    y0, y1, x0, x1 = r0 * p, r1 * p + k - 1, c0 * p, c1 * p + k - 1
+    crop = balls[:, y0:y1, x0:x1]
+    with_overlay = jnp.minimum(crop + overlay[y0:y1, x0:x1], 1.0)
+    diff = _pooled(params, net, with_overlay) - _pooled(params, net, crop)  # [L, nr, nc, F]
+    ph, pw = net.pooled_shape()
+    w3 = params["hidden3"]["w"].reshape(ph, pw, net.filters, -1)[r0:r1, c0:c1]
+    return diff.reshape(diff.shape[0], -1) @ w3.reshape(-1, w3.shape[-1])
+
+
+def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
+                    path: str = "local") -> jax.Array:
+    """Hidden 3 pre-activations of every frame of each layout: [L, 2 (line), 12 (hand),
+    hidden3]. ``variants`` encodes the 24 frames in full; ``local`` encodes the plain ball
+    image once and adds, for the line and each hand, the change on the few pooled cells
+    whose receptive field the overlay touches (convolution and pooling are local, Hidden
+    3 is linear before its activation: exact up to rounding)."""
+    if path == "variants":
+        frames = variants(scene, balls)
+        table = encode(params, net, frames.reshape(-1, *balls.shape[1:]))
+        return table.reshape(*frames.shape[:3], -1)
+    line_box, hand_boxes, joint = variant_boxes(net)
+    base = encode(params, net, balls)                                      # [L, hidden3]
+    zero = jnp.zeros_like(base)
+    d_line = (_correction(params, net, balls, scene.line, line_box)
+              if line_box is not None else zero)
+    d_hand = jnp.stack([_correction(params, net, balls, scene.hands[h], box)
+                        if box is not None else zero for h, box in enumerate(hand_boxes)],
+                       axis=1)                                             # [L, 12, h3]
+    off = base[:, None] + d_hand
+    on = off + d_line[:, None]
+    for h, box in joint:  # overlapping line and hand: one correction over the union
+        both = jnp.minimum(scene.line + scene.hands[h], 1.0)
+        on = on.at[:, h].set(base + _correction(params, net, balls, both, box))
+    return jnp.stack([off, on], axis=1)
+
+
 def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
-           seqs: Sequences, *, fast: bool = True) -> Outputs:
+           seqs: Sequences, *, path: str = "local") -> Outputs:
     """Run the 15 steps for every sequence. ``balls`` [L, H, W]: the layouts' ball images.
 
-    ``fast`` encodes each layout's 24 variants once; otherwise every step's image is
-    composed and encoded inside the scan (the plain path)."""
+    ``path``: "local" or "variants" encode each layout's 24 frames once, outside the scan
+    (``encode_variants``); "plain" composes and encodes every step's image inside it."""
+    if path not in PATHS:
+        raise ValueError(f"unknown path {path!r}; known: {PATHS}")
     tg = seqs.targets
     batch = seqs.layout.shape[0]
     visual = tg.visual.astype(jnp.int32)                                   # [B]
-    if fast:
+    if path != "plain":
         n_layouts = balls.shape[0]
-        table = encode(params, net, variants(scene, balls).reshape(-1, *balls.shape[1:]))
+        table = encode_variants(params, net, scene, balls, path)
         table = table.reshape(n_layouts * N_VARIANTS, -1)                  # [L*24, hidden3]
         row0 = seqs.layout * N_VARIANTS + visual * N_HANDS                 # [B]
 

@@ -93,7 +93,8 @@ def schedule_probs(schedule: jax.Array, iteration, length) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=32)
-def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True, batch: int | None = None):
+def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
+               batch: int | None = None):
     """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all seeds
     (``batch``: how the seed axis is batched, see ``over_seeds``).
 
@@ -116,7 +117,7 @@ def make_chunk(cfg: Config, stage: StageConfig, fast: bool = True, batch: int | 
                 skills = jnp.concatenate([fixed, drawn[None]])
             params, ls = learning.sgd_step(
                 params, net, scene, learning.Batch(lay, skills), etas,
-                train_number=stage.train_number, reduction=cfg.reduction, fast=fast)
+                train_number=stage.train_number, reduction=cfg.reduction, path=path)
             return params, (jnp.stack([ls.number, ls.gesture]), skills)
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
@@ -299,7 +300,7 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
-               progress: bool = True, stop_after: int | None = None, fast: bool = True,
+               progress: bool = True, stop_after: int | None = None, path: str = "local",
                seed_batch: int | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` from ``params``; checkpoint after every chunk. Returns
@@ -325,7 +326,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             bar.set_description(stage.name)
             n_chunks = stage.iterations // cfg.eval_every
             tests = test_sets(cfg, keys, stage_offset + si)
-            chunk = make_chunk(cfg, stage, fast, seed_batch)
+            chunk = make_chunk(cfg, stage, path, seed_batch)
             etas = jnp.broadcast_to(jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32),
                                     (n, 2))
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None

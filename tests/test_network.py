@@ -84,30 +84,66 @@ def test_closed_loop_draws_the_nearest_posture_of_the_last_gesture(scene):
     assert len(np.unique(hand[own])) >= 3, "the test needs a lively gesture output"
 
 
-def test_fast_path_equals_plain_path(scene):
-    """The 24-variant encoding gives the plain path's losses, outputs and gradients."""
+@pytest.mark.parametrize("path", ["local", "variants"])
+def test_fast_paths_equal_plain_path(scene, path):
+    """Encoding each layout's 24 frames once (in full, or as the plain image plus local
+    corrections) gives the plain path's losses, outputs and gradients."""
     net = NetworkConfig()  # the paper's sizes
     params = _lively(network.init_params(jax.random.key(5), net))
     batch = _batch(key=7)
 
-    def grads(fast):
+    def grads(path):
         def f(p):
-            ls, out = learning.losses(p, net, scene, batch, "sum", fast)
+            ls, out = learning.losses(p, net, scene, batch, "sum", path)
             return ls.number + 2.0 * ls.gesture, (ls, out)
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
-    g_fast, (l_fast, o_fast) = grads(True)
-    g_plain, (l_plain, o_plain) = grads(False)
+    g_fast, (l_fast, o_fast) = grads(path)
+    g_plain, (l_plain, o_plain) = _plain_grads(grads)
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     assert len(np.unique(np.asarray(o_fast.hand))) >= 3
     np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
     np.testing.assert_allclose(o_fast.logits, o_plain.logits, rtol=1e-5, atol=1e-5)
-    for (path, a), b in zip(jax.tree_util.tree_leaves_with_path(g_fast),
-                            jax.tree.leaves(g_plain)):
+    for (where, a), b in zip(jax.tree_util.tree_leaves_with_path(g_fast),
+                             jax.tree.leaves(g_plain)):
         scale = float(jnp.abs(b).max())
-        assert scale > 0, path
-        np.testing.assert_allclose(a, b, rtol=0, atol=2e-5 * scale, err_msg=str(path))
+        assert scale > 0, where
+        np.testing.assert_allclose(a, b, rtol=0, atol=2e-5 * scale, err_msg=str(where))
+
+
+_PLAIN = {}
+
+
+def _plain_grads(grads):
+    if "plain" not in _PLAIN:  # the slow path, computed once for both comparisons
+        _PLAIN["plain"] = grads("plain")
+    return _PLAIN["plain"]
+
+
+def test_local_plan_covers_every_overlay():
+    """Each overlay's box holds every pooled cell it can change; the line and the hands
+    of the paper's network are far apart (no joint correction needed)."""
+    net = NetworkConfig()
+    line_box, hand_boxes, joint = network.variant_boxes(net)
+    assert line_box == (8, 10, 61, 66) and hand_boxes[render.NO_HAND] is None
+    assert joint == ()
+    for box in hand_boxes[:11]:
+        r0, r1, c0, c1 = box
+        assert r1 == 19 and r0 >= 12 and c1 - c0 <= 13
+
+
+def test_local_path_with_line_and_hand_overlapping(scene):
+    """A kernel wide enough that the line's and a hand's boxes overlap: the joint
+    correction keeps the local path exact."""
+    net = NetworkConfig(filters=2, kernel=9, pool=4, hidden3=12, hidden4=10)
+    _, _, joint = network.variant_boxes(net)
+    assert joint, "this config must exercise the joint correction"
+    params = network.init_params(jax.random.key(1), net)
+    balls = learning.ball_images(scene, _batch().layouts)
+    local = network.encode_variants(params, net, scene, balls, "local")
+    full = network.encode_variants(params, net, scene, balls, "variants")
+    np.testing.assert_allclose(local, full, rtol=1e-5, atol=1e-5)
 
 
 def test_gradients_match_finite_differences(scene):

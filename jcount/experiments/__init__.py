@@ -1,0 +1,1 @@
+"""Small experiments whose results back a design choice (docs/design.md)."""

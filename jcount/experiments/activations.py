@@ -1,0 +1,81 @@
+"""Which activations let the paper's rates learn at the paper's pace (the paper tuned the
+"type of activation function" but does not say which it chose). Both pre-trainings at the
+paper's lengths and rates (the paper: after them the network points and recites "almost
+perfectly"), for each choice:
+
+    python -m jcount.experiments.activations [--seeds 1]
+
+writes ``results/evidence/activations.json``: pointing's gesture accuracy and
+recitation's number accuracy at the end of each pre-training, per activation choice."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jcount import run, studies
+from jcount.config import NetworkConfig
+from jcount.io import atomic_path
+from jcount.skills import SKILLS
+
+CHOICES = {  # (conv, hidden 3, hidden 4)
+    "relu/relu/sigmoid": ("relu", "relu", "sigmoid"),
+    "relu/sigmoid/sigmoid": ("relu", "sigmoid", "sigmoid"),
+    "relu/tanh/tanh": ("relu", "tanh", "tanh"),
+    "relu/tanh/sigmoid": ("relu", "tanh", "sigmoid"),
+}
+
+
+def compare(names, seeds) -> dict:
+    out = {"seeds": list(seeds), "protocol": "both pre-trainings, paper scale"}
+    for name in names:
+        conv, h3, h4 = CHOICES[name]
+        net = NetworkConfig(conv_activation=conv, hidden3_activation=h3,
+                            hidden4_activation=h4)
+        cfg = studies.pretraining_config("paper", network=net)
+        t = time.time()
+        params = run.init_params(cfg, run.seed_keys(seeds))
+        with tempfile.TemporaryDirectory() as tmp:
+            _, m = run.run_stages(cfg, cfg.pretraining, 0, list(seeds), params,
+                                  digest="evidence", ckpt_path=Path(tmp) / "ckpt.npz",
+                                  progress=True)
+        res = {"wall_s": None}
+        for stage in cfg.pretraining:
+            acc = m[stage.name]["accuracy"][:, :, 0]                   # [S, P, skill, n, 3]
+            curve = lambda skill, metric: np.round(  # noqa: E731
+                acc[:, :, SKILLS.index(skill), :, metric].mean(axis=(0, 2)), 4).tolist()
+            res[stage.name] = {
+                "evaluated_at": m[stage.name]["iterations"].tolist(),
+                "pointing_gesture": curve("pointing", 2),
+                "do_nothing_gesture": curve("do_nothing", 2),
+                "recitation_number": curve("recitation", 0),
+                "loss_last_100": np.round(
+                    np.mean(m[stage.name]["loss"][:, -100:], axis=(0, 1)), 3).tolist(),
+            }
+        res["wall_s"] = round(time.time() - t, 1)
+        out[name] = res
+        final = {k: (v["pointing_gesture"][-1], v["recitation_number"][-1])
+                 for k, v in res.items() if isinstance(v, dict)}
+        print(name, json.dumps(final), flush=True)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--choices", nargs="*", default=list(CHOICES), choices=list(CHOICES))
+    ap.add_argument("--out", default="results/evidence/activations.json")
+    args = ap.parse_args()
+    result = compare(args.choices, range(args.seeds))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,65 @@
+"""Evidence for the batch reduction of the losses (SPEC section 5): gesture pre-training at
+the paper's rate (eta_gest 0.004), one seed, the batch's losses summed vs averaged.
+
+    python -m jcount.experiments.reduction [--iterations 400] [--seed 0]
+
+writes ``results/evidence/reduction.json``: pointing's gesture accuracy at every
+evaluation and the per-sequence gesture loss over the first and last 50 iterations."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jcount import run, studies
+from jcount.io import atomic_path
+from jcount.skills import SKILLS
+
+
+def compare(iterations: int, seed: int) -> dict:
+    out = {"iterations": iterations, "seed": seed, "eta_gest": 0.004, "batch": 20}
+    for reduction in ("sum", "mean"):
+        cfg = studies.pretraining_config("paper", reduction=reduction)
+        stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
+        cfg = dataclasses.replace(cfg, pretraining=(stage,))
+        t = time.time()
+        params = run.init_params(cfg, run.seed_keys([seed]))
+        with tempfile.TemporaryDirectory() as tmp:
+            _, m = run.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
+                                  ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+        m = m[stage.name]
+        acc = m["accuracy"][0, :, 0]                                  # [point, skill, n, 3]
+        per_seq = m["loss"][0, :, 1] / (1.0 if reduction == "mean" else 20.0)
+        out[reduction] = {
+            "evaluated_at": m["iterations"].tolist(),
+            "pointing_gesture_accuracy": np.round(
+                acc[:, SKILLS.index("pointing"), :, 2].mean(-1), 4).tolist(),
+            "do_nothing_gesture_accuracy": np.round(
+                acc[:, SKILLS.index("do_nothing"), :, 2].mean(-1), 4).tolist(),
+            "gesture_loss_per_sequence_first_50": round(float(per_seq[:50].mean()), 3),
+            "gesture_loss_per_sequence_last_50": round(float(per_seq[-50:].mean()), 3),
+            "wall_s": round(time.time() - t, 1),
+        }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=400)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="results/evidence/reduction.json")
+    args = ap.parse_args()
+    result = compare(args.iterations, args.seed)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
