@@ -41,21 +41,21 @@ def _study_number(text: str) -> int:
 
 
 def _cmd_pretrain(args: argparse.Namespace) -> None:
-    from jcount import run, studies
+    from jcount import io, run, studies
     cfg = studies.pretraining_config(args.scale)
+    out = args.out or f"results/pretrain-{args.scale}"
+    io.writable_path(f"{out}/summary.json", "--out")
     seeds = list(range(args.seeds))
-    params, metrics = run.pretrain(cfg, seeds, progress=not args.quiet)
-    del params
-    final = {s.name: {"number": run._final(metrics[s.name]["accuracy"], 0),
-                      "gesture": run._final(metrics[s.name]["accuracy"], 2)}
-             for s in cfg.pretraining}
-    for stage, acc in final.items():
-        skills = [k for k in acc["number"] if k in ("do_nothing", "pointing", "recitation")]
-        print(stage + ": " + ", ".join(
+    _, metrics = run.pretrain(cfg, seeds, progress=not args.quiet)
+    summary = run.write_pretraining(out, cfg, seeds, metrics)
+    for stage in cfg.pretraining:
+        acc = summary[stage.name]
+        skills = [k for k in ("do_nothing", "pointing", "recitation") if k in stage.skills]
+        print(stage.name + ": " + ", ".join(
             f"{k} number {acc['number'][k]:.3f} gesture {acc['gesture'][k]:.3f}"
             for k in skills))
-    print(f"pre-trained networks of seeds 0..{args.seeds - 1} are in "
-          f"{run.cache_dir() / 'pretrained' / cfg.pretraining_key()}")
+    print(f"wrote {out}/config.toml, metrics.npz, summary.json; the pre-trained networks "
+          f"are in {run.cache_dir() / 'pretrained' / cfg.pretraining_key()}")
 
 
 def _cmd_study(args: argparse.Namespace) -> None:
@@ -99,6 +99,8 @@ def make_parser() -> argparse.ArgumentParser:
     pre = sub.add_parser("pretrain", help="pre-train seeds (gesture, then recitation) into "
                                           "the cache that every study reuses")
     run_options(pre, 4)
+    pre.add_argument("--out", default=None,
+                     help="folder for its metrics and summary [results/pretrain-<scale>]")
     pre.set_defaults(run=_cmd_pretrain)
 
     study = sub.add_parser("study", help="run a study: pre-training (cached) and its main "

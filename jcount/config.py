@@ -34,7 +34,7 @@ class NetworkConfig:
     hidden3: int = 130
     hidden4: int = 135
     conv_activation: str = "relu"
-    hidden3_activation: str = "relu"
+    hidden3_activation: str = "tanh"
     hidden4_activation: str = "sigmoid"
 
     def conv_shape(self) -> tuple[int, int]:

@@ -520,6 +520,32 @@ def write_metrics(path: Path, cfg: Config, seeds, metrics) -> None:
     save_npz(path, arrays)
 
 
+def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
+    """Write the pre-training's ``config.toml``, ``metrics.npz`` and ``summary.json``
+    (final accuracies of every skill after each pre-training, mean over seeds, and per
+    seed) to ``out``, replacing an earlier pre-training summary there."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {"seeds": len(seeds), "seed_list": list(seeds), "scale": cfg.scale,
+               "pretraining_key": cfg.pretraining_key()}
+    for s in cfg.pretraining:
+        acc = metrics[s.name]["accuracy"]
+        summary[s.name] = {
+            "iterations": s.iterations,
+            "number": _final(acc, 0), "gesture": _final(acc, 2),
+            "number_by_seed": {k: np.round(acc[:, -1, 0, i, :, 0].mean(-1), 4).tolist()
+                               for i, k in enumerate(SKILLS)},
+            "gesture_by_seed": {k: np.round(acc[:, -1, 0, i, :, 2].mean(-1), 4).tolist()
+                                for i, k in enumerate(SKILLS)},
+        }
+    with atomic_path(out / "config.toml") as tmp:
+        tmp.write_text(run_config_toml(cfg, seeds))
+    write_metrics(out / "metrics.npz", cfg, seeds, metrics)
+    with atomic_path(out / "summary.json") as tmp:
+        tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
 def _final(acc: np.ndarray, metric: int) -> dict[str, float]:
     """Mean over seeds and numerosities at the last point, standard test set."""
     last = acc[:, -1, 0, :, :, metric]                                     # [S, 6, 10]

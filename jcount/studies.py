@@ -30,7 +30,7 @@ MAIN_STAGES = {
 
 # The quick scale: the same protocol, shorter (iterations per stage) and a smaller test
 # set, so a 4-seed study runs in a few minutes on two CPU cores and still shows learning.
-QUICK = dict(gesture_pretraining=400, recitation_pretraining=200, main=400, test_batches=10)
+QUICK = dict(gesture_pretraining=800, recitation_pretraining=400, main=800, test_batches=20)
 
 
 def _scaled(stage: StageConfig, scale: str) -> StageConfig:
