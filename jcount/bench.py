@@ -104,7 +104,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
         gflop = flops_per_iteration(cfg, batch, path) / 1e9
         rows.append({"path": path, "seeds": n_seeds,
                      "batching": "vmap" if seed_batch else "lax.map",
-                     "seed_it_per_s": round(rate, 2), "compile_s": round(first, 1),
+                     "seed_it_per_s": round(rate, 2), "first_call_s": round(first, 1),
                      "gflop_per_seed_it": round(gflop, 3),
                      "gflop_per_s": round(rate * gflop, 1)})
     ev1 = _time_eval(studies.study_config(2, "paper"), 1, 2)
@@ -129,21 +129,32 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
 
 
 def format_table(result: dict) -> str:
-    lines = ["| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | compile s |",
+    lines = ["| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | first call s |",
              "|---|---|---|---|---|---|---|"]
     for r in result["training"]:
         lines.append(f"| {r['path']} | {r['seeds']} | {r['batching']} | "
                      f"{r['seed_it_per_s']} | {r['gflop_per_seed_it']} | {r['gflop_per_s']} "
-                     f"| {r['compile_s']} |")
+                     f"| {r['first_call_s']} |")
     ev = result["evaluation_s"]
     p = result["study2_paper_projection_s"]
     lines += ["", "evaluation (3000 test sequences): " +
               ", ".join(f"{k} seed(s) {v} s" for k, v in ev.items()),
+              "(first call: compile + one timed chunk)",
               (f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
                f"iterations + {p['evaluations']} evaluations = {p['seconds'] / 3600:.2f} h")]
     return "\n".join(lines)
 
 
-def main(as_json: bool = False, many: int = 30, iterations: int = 4) -> None:
+def main(as_json: bool = False, many: int = 30, iterations: int = 4,
+         out: str | None = "results/bench") -> None:
     result = bench(many, iterations)
+    if out:
+        from pathlib import Path
+
+        from jcount.io import atomic_path
+        Path(out).mkdir(parents=True, exist_ok=True)
+        with atomic_path(Path(out) / "bench.json") as tmp:
+            tmp.write_text(json.dumps(result, indent=2) + "\n")
+        with atomic_path(Path(out) / "bench.md") as tmp:
+            tmp.write_text(format_table(result) + "\n")
     print(json.dumps(result, indent=2) if as_json else format_table(result))

@@ -74,7 +74,8 @@ def _cmd_study(args: argparse.Namespace) -> None:
 
 def _cmd_bench(args: argparse.Namespace) -> None:
     from jcount import bench
-    bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations)
+    bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations,
+               out=args.out or None)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -120,6 +121,8 @@ def make_parser() -> argparse.ArgumentParser:
                        help="seeds of the many-seed program [%(default)s]")
     bench.add_argument("--iterations", type=_positive_int, default=4,
                        help="iterations per timed chunk [%(default)s]")
+    bench.add_argument("--out", default="results/bench",
+                       help="folder for bench.json and bench.md ('' for none) [%(default)s]")
     bench.set_defaults(run=_cmd_bench)
     return parser
 

@@ -10,7 +10,6 @@ recitation's number accuracy at the end of each pre-training, per activation cho
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import tempfile
 import time
@@ -47,7 +46,7 @@ def compare(names, seeds) -> dict:
         res = {"wall_s": None}
         for stage in cfg.pretraining:
             acc = m[stage.name]["accuracy"][:, :, 0]                   # [S, P, skill, n, 3]
-            curve = lambda skill, metric: np.round(  # noqa: E731
+            curve = lambda skill, metric, acc=acc: np.round(  # noqa: E731
                 acc[:, :, SKILLS.index(skill), :, metric].mean(axis=(0, 2)), 4).tolist()
             res[stage.name] = {
                 "evaluated_at": m[stage.name]["iterations"].tolist(),

@@ -1,0 +1,69 @@
+"""How fast pointing is learned: gesture pre-training at the paper's rate, run past the
+paper's 2000 iterations, one seed.
+
+    python -m jcount.experiments.pace [--iterations 6000] [--seed 0]
+
+writes ``results/evidence/pace.json``: pointing's gesture accuracy every 50 iterations, and
+at the end the per-step gesture accuracy and the per-numerosity sequence accuracy."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcount import learning, run, studies
+from jcount.io import atomic_path
+from jcount.scene import render
+from jcount.skills import SKILLS, nearest_posture
+
+
+def measure(iterations: int, seed: int) -> dict:
+    cfg = studies.pretraining_config("paper")
+    stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
+    cfg = dataclasses.replace(cfg, pretraining=(stage,))
+    p0 = run.init_params(cfg, run.seed_keys([seed]))
+    with tempfile.TemporaryDirectory() as tmp:
+        params, m = run.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
+                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+    m = m[stage.name]
+    point = m["accuracy"][0, :, 0, SKILLS.index("pointing"), :, 2].mean(-1)
+    params = jax.tree.map(lambda a: a[0], params)
+    scene = render.make_scene()
+    test = run.test_sets(cfg, run.seed_keys([seed]), 0)["all"]
+    ok = []
+    for b in range(test.columns.shape[1]):
+        lay = jax.tree.map(lambda a, b=b: a[0, b], test)
+        batch = learning.Batch(lay, jnp.asarray([SKILLS.index("pointing")], jnp.int32))
+        _, out = learning.losses(params, cfg.network, scene, batch)
+        goal = learning.sequences(batch).targets.gesture
+        ok.append(np.asarray(nearest_posture(out.gesture, scene.gestures) == goal))
+    ok = np.stack(ok)                                          # [batch, numerosity, step]
+    return {"seed": seed, "iterations": iterations,
+            "evaluated_at": m["iterations"].tolist(),
+            "pointing_gesture_accuracy": np.round(point, 4).tolist(),
+            "final_per_step_accuracy": np.round(ok.mean((0, 1)), 3).tolist(),
+            "final_by_numerosity": np.round(ok.all(-1).mean(0), 3).tolist()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--iterations", type=int, default=6000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="results/evidence/pace.json")
+    args = ap.parse_args()
+    result = measure(args.iterations, args.seed)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(args.out) as tmp:
+        tmp.write_text(json.dumps(result, indent=2) + "\n")
+    print(json.dumps({k: result[k] for k in ("final_per_step_accuracy",
+                                              "final_by_numerosity")}))
+
+
+if __name__ == "__main__":
+    main()
