@@ -19,7 +19,7 @@ import numpy as np
 
 from jcount import run, studies
 from jcount.config import NetworkConfig
-from jcount.io import atomic_path
+from jcount.experiments import write_result
 from jcount.skills import SKILLS
 
 CHOICES = {  # (conv, hidden 3, hidden 4)
@@ -71,9 +71,7 @@ def main() -> None:
     ap.add_argument("--out", default="results/evidence/activations.json")
     args = ap.parse_args()
     result = compare(args.choices, range(args.seeds))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
 
 
 if __name__ == "__main__":

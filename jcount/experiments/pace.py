@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import learning, run, studies
-from jcount.io import atomic_path
+from jcount.experiments import write_result
 from jcount.scene import render
 from jcount.skills import SKILLS, nearest_posture
 
@@ -58,9 +58,7 @@ def main() -> None:
     ap.add_argument("--out", default="results/evidence/pace.json")
     args = ap.parse_args()
     result = measure(args.iterations, args.seed)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
     print(json.dumps({k: result[k] for k in ("final_per_step_accuracy",
                                               "final_by_numerosity")}))
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jcount import run, studies
-from jcount.io import atomic_path
+from jcount.experiments import write_result
 from jcount.skills import SKILLS
 
 
@@ -55,9 +55,7 @@ def main() -> None:
     ap.add_argument("--out", default="results/evidence/reduction.json")
     args = ap.parse_args()
     result = compare(args.iterations, args.seed)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(args.out) as tmp:
-        tmp.write_text(json.dumps(result, indent=2) + "\n")
+    write_result(args.out, result)
     print(json.dumps(result, indent=2))
 
 
