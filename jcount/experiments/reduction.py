@@ -1,7 +1,7 @@
 """Evidence for the batch reduction of the losses (SPEC section 5): gesture pre-training at
 the paper's rate (eta_gest 0.004), one seed, the batch's losses summed vs averaged.
 
-    python -m jcount.experiments.reduction [--iterations 400] [--seed 0]
+    python -m jcount.experiments.reduction [--iterations 2000] [--seed 0]
 
 writes ``results/evidence/reduction.json``: pointing's gesture accuracy at every
 evaluation and the per-sequence gesture loss over the first and last 50 iterations."""
@@ -50,7 +50,7 @@ def compare(iterations: int, seed: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--iterations", type=int, default=400)
+    ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/evidence/reduction.json")
     args = ap.parse_args()
