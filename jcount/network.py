@@ -8,11 +8,13 @@ Parameters are a dict named after the paper's layers. The 15 steps are one ``lax
 the gesture loop is closed: the image at step t shows the hand of the posture nearest to
 the gesture output at step t-1 (a discrete choice, no gradient), or the puppet's hand.
 
-Two ways to get Hidden 3's input, equal up to rounding:
+Three ways to get Hidden 3's input, equal up to rounding (``path``):
 - plain: compose and encode every step's image inside the scan (B x 15 encodings);
-- fast: a layout's frame at any step is one of 24 variants (trigger line off/on x 12 hand
-  states), so encode each of the batch's 10 layouts x 24 variants once, outside the scan,
-  and let each step gather the pre-activation it needs (240 encodings).
+- variants: a layout's frame at any step is one of 24 variants (trigger line off/on x 12
+  hand states), so encode each of the batch's 10 layouts x 24 variants once, outside the
+  scan, and let each step gather the pre-activation it needs (240 encodings);
+- local (default): encode each layout's plain ball image once and add, per overlay (the
+  line, each hand), the change on the few pooled cells the overlay can reach.
 """
 from __future__ import annotations
 

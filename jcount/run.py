@@ -4,9 +4,9 @@ A run is a list of stages for a set of seeds. All seeds are one program: the per
 functions (a chunk of ``eval_every`` SGD iterations as one ``lax.scan``; an evaluation on
 a test set) are written once and batched over the seed axis inside one ``jax.jit``
 (``over_seeds``: ``lax.map`` or ``jax.vmap``, chosen by measurement). Between chunks the
-host evaluates, updates the progress bar and writes an atomic checkpoint, so a killed run resumes where it stopped and ends bit-identical to an
-uninterrupted one (every step is a pure function of the parameters, the iteration number
-and the seed's data).
+host evaluates, updates the progress bar and writes an atomic checkpoint, so a killed run
+resumes where it stopped and ends bit-identical to an uninterrupted one (every step is a
+pure function of the parameters, the iteration number and the seed's data).
 
 The two pre-trainings are shared by every study: each seed's pre-trained network is saved
 once in the cache (``$JCOUNT_CACHE``, default ``~/.cache/jcount``), keyed by the config
@@ -122,7 +122,9 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
     def chunk(params, scene, train, start, etas, keys, schedule):
-        per_seed = lambda xs: one_seed(xs[0], scene, xs[1], start, xs[2], xs[3], schedule)  # noqa: E731
+        def per_seed(xs):
+            p, tr, eta, key = xs
+            return one_seed(p, scene, tr, start, eta, key, schedule)
         params, (ls, skills) = over_seeds(per_seed, (params, train, etas, keys), batch)
         return params, ls, skills
     return jax.jit(chunk)
@@ -532,7 +534,7 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
         acc = metrics[s.name]["accuracy"]
         summary[s.name] = {
             "iterations": s.iterations,
-            "number": _final(acc, 0), "gesture": _final(acc, 2),
+            "number": final_accuracy(acc, 0), "gesture": final_accuracy(acc, 2),
             "number_by_seed": {k: np.round(acc[:, -1, 0, i, :, 0].mean(-1), 4).tolist()
                                for i, k in enumerate(SKILLS)},
             "gesture_by_seed": {k: np.round(acc[:, -1, 0, i, :, 2].mean(-1), 4).tolist()
@@ -546,7 +548,7 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
     return summary
 
 
-def _final(acc: np.ndarray, metric: int) -> dict[str, float]:
+def final_accuracy(acc: np.ndarray, metric: int) -> dict[str, float]:
     """Mean over seeds and numerosities at the last point, standard test set."""
     last = acc[:, -1, 0, :, :, metric]                                     # [S, 6, 10]
     return {s: round(float(np.mean(last[:, i])), 4) for i, s in enumerate(SKILLS)}
@@ -558,12 +560,13 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
         "study": cfg.study, "seeds": len(seeds), "seed_list": list(seeds),
         "scale": cfg.scale, "iterations": cfg.main.iterations,
         "config_digest": cfg.digest(),
-        "final_number_accuracy": _final(main["accuracy"], 0),
-        "final_answer_accuracy": _final(main["accuracy"], 1),
-        "final_gesture_accuracy": _final(main["accuracy"], 2),
-        "pretraining": {s.name: {"number": _final(metrics[s.name]["accuracy"], 0),
-                                 "gesture": _final(metrics[s.name]["accuracy"], 2)}
-                        for s in cfg.pretraining},
+        "final_number_accuracy": final_accuracy(main["accuracy"], 0),
+        "final_answer_accuracy": final_accuracy(main["accuracy"], 1),
+        "final_gesture_accuracy": final_accuracy(main["accuracy"], 2),
+        "pretraining": {
+            s.name: {"number": final_accuracy(metrics[s.name]["accuracy"], 0),
+                     "gesture": final_accuracy(metrics[s.name]["accuracy"], 2)}
+            for s in cfg.pretraining},
     }
     for skill in COUNTING:
         summary[skill] = summary["final_number_accuracy"][skill]

@@ -4,7 +4,8 @@ paper's 2000 iterations, one seed.
     python -m jcount.experiments.pace [--iterations 6000] [--seed 0]
 
 writes ``results/evidence/pace.json``: pointing's gesture accuracy every 50 iterations, and
-at the end the per-step gesture accuracy and the per-numerosity sequence accuracy."""
+at the end the per-step gesture accuracy, the per-numerosity sequence accuracy and what
+the wrong steps pointed at (a neighbouring column, a farther one, base)."""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +21,7 @@ import numpy as np
 from jcount import learning, run, studies
 from jcount.experiments import write_result
 from jcount.scene import render
+from jcount.scene.postures import BASE
 from jcount.skills import SKILLS, nearest_posture
 
 
@@ -36,19 +38,31 @@ def measure(iterations: int, seed: int) -> dict:
     params = jax.tree.map(lambda a: a[0], params)
     scene = render.make_scene()
     test = run.test_sets(cfg, run.seed_keys([seed]), 0)["all"]
-    ok = []
+    ok, pairs = [], []
     for b in range(test.columns.shape[1]):
         lay = jax.tree.map(lambda a, b=b: a[0, b], test)
         batch = learning.Batch(lay, jnp.asarray([SKILLS.index("pointing")], jnp.int32))
         _, out = learning.losses(params, cfg.network, scene, batch)
         goal = learning.sequences(batch).targets.gesture
-        ok.append(np.asarray(nearest_posture(out.gesture, scene.gestures) == goal))
+        got = nearest_posture(out.gesture, scene.gestures)
+        ok.append(np.asarray(got == goal))
+        pairs.append(np.stack([np.asarray(goal), np.asarray(got)], -1).reshape(-1, 2))
     ok = np.stack(ok)                                          # [batch, numerosity, step]
+    pairs = np.concatenate(pairs)                              # (target, pointed) per step
+    wrong = pairs[pairs[:, 0] != pairs[:, 1]]
+    columns = wrong[(wrong[:, 0] < BASE) & (wrong[:, 1] < BASE)]
+    off = np.abs(columns[:, 0] - columns[:, 1])
+    errors = {"steps": len(pairs), "wrong": len(wrong),
+              "column_for_column": len(columns), "off_by_1": int((off == 1).sum()),
+              "off_by_2": int((off == 2).sum()), "off_by_more": int((off > 2).sum()),
+              "base_for_column": int(((wrong[:, 0] < BASE) & (wrong[:, 1] == BASE)).sum()),
+              "column_for_base": int(((wrong[:, 0] == BASE) & (wrong[:, 1] < BASE)).sum())}
     return {"seed": seed, "iterations": iterations,
             "evaluated_at": m["iterations"].tolist(),
             "pointing_gesture_accuracy": np.round(point, 4).tolist(),
             "final_per_step_accuracy": np.round(ok.mean((0, 1)), 3).tolist(),
-            "final_by_numerosity": np.round(ok.all(-1).mean(0), 3).tolist()}
+            "final_by_numerosity": np.round(ok.all(-1).mean(0), 3).tolist(),
+            "final_step_errors": errors}
 
 
 def main() -> None:
@@ -60,7 +74,8 @@ def main() -> None:
     result = measure(args.iterations, args.seed)
     write_result(args.out, result)
     print(json.dumps({k: result[k] for k in ("final_per_step_accuracy",
-                                              "final_by_numerosity")}))
+                                              "final_by_numerosity",
+                                              "final_step_errors")}))
 
 
 if __name__ == "__main__":
