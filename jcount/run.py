@@ -300,6 +300,14 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     return " ".join(parts)
 
 
+def _evaluate_point(evaluate, params, scene, tests, acc: np.ndarray, point: int,
+                    every_set: bool) -> None:
+    """Fill ``acc[:, point]``: the standard test set always, close and far too when
+    ``every_set``."""
+    for ti, name in enumerate(TEST_SETS[:None if every_set else 1]):
+        acc[:, point, ti] = np.asarray(evaluate(params, scene, tests[name]))
+
+
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, path: str = "local",
@@ -337,10 +345,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
-                for ti, name in enumerate(TEST_SETS):
-                    if ti == 0 or stage.extra_sets_every_point:
-                        m["accuracy"][:, 0, ti] = np.asarray(
-                            evaluate(params, scene, tests[name]))
+                _evaluate_point(evaluate, params, scene, tests, m["accuracy"], 0,
+                                stage.extra_sets_every_point)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
@@ -349,11 +355,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 sl = slice(start, start + cfg.eval_every)
                 m["loss"][:, sl] = np.asarray(ls)
                 m["skills"][:, sl] = np.asarray(skills)
-                last = c + 1 == n_chunks
-                for ti, name in enumerate(TEST_SETS):
-                    if ti == 0 or last or stage.extra_sets_every_point:
-                        m["accuracy"][:, c + 1, ti] = np.asarray(
-                            evaluate(params, scene, tests[name]))
+                _evaluate_point(evaluate, params, scene, tests, m["accuracy"], c + 1,
+                                c + 1 == n_chunks or stage.extra_sets_every_point)
                 write_checkpoint(ckpt_path, digest, seeds,
                                  Checkpoint(si, c + 1, params, metrics))
                 bar.update(cfg.eval_every)
@@ -453,29 +456,26 @@ def read_run_config(path: Path) -> tuple[Config, list[int]]:
     return config_mod.from_dict(data), list(run.get("seeds", []))
 
 
-def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> Path | None:
-    """Before any compile: may this run write to ``out``? Returns the checkpoint to resume
-    from (None: start the main training afresh)."""
+def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> None:
+    """Before any compile: may this run write to ``out``, or resume the run there?"""
     if out.exists() and not out.is_dir():
         raise JcountError(f"--out {out} is a file, not a folder")
-    ckpt_path, _ = _run_dir_checkpoint(out, cfg, seeds)
     if not resume:
         held = [f for f in RUN_FILES if (out / f).exists()]
         if held:
             raise JcountError(f"--out {out} already holds a run ({', '.join(held)}); "
                               f"pass --resume to continue it, or choose another --out")
-        return None
+        return
     old_cfg, old_seeds = read_run_config(out / "config.toml")
-    if (out / "summary.json").exists() and old_cfg == cfg and old_seeds == list(seeds):
-        raise JcountError(f"--resume: the run in {out} is already complete "
-                          f"(summary.json exists)")
     if old_cfg != cfg or old_seeds != list(seeds):
         diff = [k for k, v in cfg.to_dict().items() if old_cfg.to_dict().get(k) != v]
         if old_seeds != list(seeds):
             diff.append(f"seeds {old_seeds} -> {list(seeds)}")
         raise JcountError(f"--resume: {out}/config.toml is a different run "
                           f"(differs in: {', '.join(diff)})")
-    return ckpt_path if ckpt_path.exists() else None
+    if (out / "summary.json").exists():
+        raise JcountError(f"--resume: the run in {out} is already complete "
+                          f"(summary.json exists)")
 
 
 def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
@@ -489,10 +489,10 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
     if cfg.main is None:
         raise JcountError("the config has no main training stage")
     out = Path(out)
-    resume_path = check_out_dir(out, cfg, seeds, resume)
+    check_out_dir(out, cfg, seeds, resume)
     ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
     ckpt = (read_checkpoint(ckpt_path, digest, seeds, cfg, (cfg.main,))
-            if resume_path is not None else None)
+            if resume and ckpt_path.exists() else None)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
