@@ -8,9 +8,30 @@ __version__ = "0.1.0"
 # and small matmuls several times slower (measured, docs/design.md). XLA reads the flag
 # when the CPU backend starts, so it is set on import, before any computation; a user's
 # own setting of it wins.
-_YNN_FLAG = "--xla_cpu_experimental_ynn_fusion_type=-reduce,-individual_dot"
-if "xla_cpu_experimental_ynn_fusion_type" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _YNN_FLAG).strip()
+# Eigen's own threads are off: a run puts one device on each core (below), and a
+# device's small matmuls are faster on one thread than split over cores already busy.
+_FLAGS = {"xla_cpu_experimental_ynn_fusion_type": "-reduce,-individual_dot",
+          "xla_cpu_multi_thread_eigen": "false"}
+for _name, _value in _FLAGS.items():
+    if _name not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --{_name}={_value}").strip()
+
+# One CPU device per core: a run shards its seeds over the devices, and each device runs
+# its seeds' small matmuls on its own core (faster here than XLA's intra-op threads,
+# docs/design.md). ``JCOUNT_DEVICES`` overrides the count; it must be set before JAX
+# starts its CPU backend, so a program that used JAX before importing jcount keeps what
+# it had.
+def _use_devices() -> None:
+    import jax
+    n = int(os.environ.get("JCOUNT_DEVICES", os.cpu_count() or 1))
+    try:
+        jax.config.update("jax_num_cpu_devices", max(n, 1))
+    except RuntimeError:  # the backend is already running
+        pass
+
+
+_use_devices()
 
 
 class JcountError(ValueError):

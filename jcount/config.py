@@ -108,7 +108,7 @@ class Config:
 
 
 # Bump when a change to the code changes what a pre-trained network is.
-PRETRAINING_VERSION = 2
+PRETRAINING_VERSION = 3
 
 
 def _digest(obj) -> str:

@@ -22,7 +22,8 @@ ALL_SKILLS = jnp.arange(len(SKILLS), dtype=jnp.int32)
 
 
 def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layouts):
-    """[6 skills, 10 layouts, 3 metrics] bool for one test batch (no gradients)."""
+    """[6 skills, L layouts, 3 metrics] bool for the layouts [L, 11] under every skill
+    (no gradients)."""
     batch = learning.Batch(layouts, ALL_SKILLS)
     _, out = learning.losses(params, net, scene, batch)
     tg = learning.sequences(batch).targets
@@ -34,7 +35,20 @@ def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layo
     return ok.reshape(len(SKILLS), layouts.columns.shape[0], len(METRICS))
 
 
+# Test batches evaluated together: one pass over up to this many batches' layouts (each
+# frame table and matmul is then large, and the scan runs once per group, not per batch).
+EVAL_GROUP = 25
+
+
+def _group(n: int) -> int:
+    return max(g for g in range(1, min(n, EVAL_GROUP) + 1) if n % g == 0)
+
+
 def evaluate(params, net: NetworkConfig, scene: render.Scene, test: Layouts) -> jax.Array:
     """Accuracies [6 skills, 10 numerosities, 3 metrics] over a test set [n, 10, 11]."""
-    correct = jax.lax.map(lambda lay: batch_correct(params, net, scene, lay), test)
-    return jnp.mean(correct.astype(jnp.float32), axis=0)
+    n, per = test.columns.shape[:2]
+    g = _group(n)
+    groups = jax.tree.map(lambda a: a.reshape(n // g, g * per, *a.shape[2:]), test)
+    correct = jax.lax.map(lambda lay: batch_correct(params, net, scene, lay), groups)
+    correct = correct.reshape(n // g, len(SKILLS), g, per, len(METRICS))
+    return jnp.mean(correct.astype(jnp.float32), axis=(0, 2))

@@ -70,9 +70,11 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
     }
 
 
-def encode(params: Params, net: NetworkConfig, images: jax.Array) -> jax.Array:
-    """Hidden 3's pre-activation of images [N, H, W] -> [N, hidden3]."""
-    pooled = _pooled(params, net, images)                                  # [N, 19, 66, F]
+def encode(params: Params, net: NetworkConfig, images: jax.Array,
+           fast: bool = False) -> jax.Array:
+    """Hidden 3's pre-activation of images [N, H, W] -> [N, hidden3] (``fast``: the
+    convolution and pooling by ``conv_pool``, else by ``lax.conv`` and autodiff)."""
+    pooled = (_fast_pooled if fast else _pooled)(params, net, images)     # [N, F, 19, 66]
     flat = pooled.reshape(pooled.shape[0], -1)                             # [N, 8778]
     return flat @ params["hidden3"]["w"] + params["hidden3"]["b"]
 
@@ -131,7 +133,7 @@ def _overlaps(a, b) -> bool:
             and a[2] < b[3] and b[2] < a[3])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def variant_boxes(net: NetworkConfig):
     """Static plan of the local path: the pooled-cell box that the trigger line changes,
     the box each hand changes, and the (line, hand) pairs whose boxes overlap, for which
@@ -148,7 +150,8 @@ def variant_boxes(net: NetworkConfig):
 
 
 def _pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
-    """conv -> activation -> max pool of images [N, h, w] -> [N, h', w', F]."""
+    """conv -> activation -> max pool of images [N, h, w] -> [N, F, h', w'], written as a
+    researcher would (``lax.conv`` and autodiff): the plain path's reference."""
     conv = jax.lax.conv_general_dilated(
         images[..., None], params["conv"]["w"], (1, 1), "VALID",
         dimension_numbers=("NHWC", "HWIO", "NHWC")) + params["conv"]["b"]
@@ -158,21 +161,179 @@ def _pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     # Max pooling as a reshape and a max: its gradient is far cheaper on XLA:CPU than
     # reduce_window's select-and-scatter.
     a = a[:, :ph * p, :pw * p].reshape(a.shape[0], ph, p, pw, p, a.shape[3])
-    return a.max(axis=(2, 4))
+    return a.max(axis=(2, 4)).transpose(0, 3, 1, 2)                     # [N, F, h', w']
 
 
-def _correction(params, net, balls, overlay, box):
-    """Hidden 3 pre-activation change [L, hidden3] when ``overlay`` [H, W] is added to the
-    ball images [L, H, W] (then clipped), computed on the pooled cells of ``box`` alone."""
-    r0, r1, c0, c1 = box
-    k, p = net.kernel, net.pool
-    y0, y1, x0, x1 = r0 * p, r1 * p + k - 1, c0 * p, c1 * p + k - 1
-    crop = balls[:, y0:y1, x0:x1]
-    with_overlay = jnp.minimum(crop + overlay[y0:y1, x0:x1], 1.0)
-    diff = _pooled(params, net, with_overlay) - _pooled(params, net, crop)  # [L, nr, nc, F]
+# The fast paths' convolution + pooling. A pooled cell is the max over its p x p pooling
+# phases of act(conv + b); the activations are non-decreasing, so that is act(max over
+# phases of conv + b). Each phase's convolution is k x k shifted, strided slices of the
+# image times a weight, summed (elementwise work XLA:CPU fuses into one loop; its
+# lax.conv with one input channel is several times slower). The backward pass is written
+# out: the weight gradient is one matmul over every (phase, image, cell), each taking the
+# cotangent only where its phase won the max; images get no gradient (they are data).
+MONOTONE = ("relu", "tanh", "sigmoid")
+
+
+def _act_grad(name: str, y: jax.Array) -> jax.Array:
+    """d act / d z from the activation's output y = act(z)."""
+    if name == "relu":
+        return (y > 0).astype(y.dtype)
+    if name == "tanh":
+        return 1.0 - y * y
+    if name == "sigmoid":
+        return y * (1.0 - y)
+    raise ValueError(f"no output-form derivative for activation {name!r}")
+
+
+def _phase_slices(x: jax.Array, k: int, p: int, ph: int, pw: int):
+    """For each pooling phase (a, b) and kernel offset (i, j): the image pixels under
+    that tap for every pooled cell, x[n, p*r + a + i, p*c + b + j] -> [N, ph, pw]."""
+    return [[x[:, a + i: a + i + p * (ph - 1) + 1: p, b + j: b + j + p * (pw - 1) + 1: p]
+             for i in range(k) for j in range(k)]
+            for a in range(p) for b in range(p)]
+
+
+def _phase_max(w, x, k, p, ph, pw):
+    """(max over phases of the convolution [N, F, ph, pw], index of the winning phase)."""
+    taps = w.reshape(k * k, -1)                                           # [k*k, F]
+    best, arg = None, None
+    for q, tap in enumerate(_phase_slices(x, k, p, ph, pw)):
+        c = sum(taps[t][None, :, None, None] * s[:, None] for t, s in enumerate(tap))
+        if best is None:
+            best, arg = c, jnp.zeros(c.shape, jnp.int8)
+        else:
+            arg = jnp.where(c > best, jnp.int8(q), arg)
+            best = jnp.maximum(best, c)
+    return best, arg
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5))
+def conv_pool(w, b, x, k: int, p: int, activation: str):
+    """act(conv(x, w) + b) max-pooled p x p: x [N, h, w], w [k, k, F] -> [N, F, h', w']."""
+    return _conv_pool_fwd(w, b, x, k, p, activation)[0]
+
+
+def _conv_pool_fwd(w, b, x, k, p, activation):
+    ph, pw = (x.shape[1] - k + 1) // p, (x.shape[2] - k + 1) // p
+    best, arg = _phase_max(w, x, k, p, ph, pw)
+    y = ACTIVATION_FNS[activation](best + b[None, :, None, None])          # [N, F, ph, pw]
+    return y, (w, x, y, arg)
+
+
+def _conv_pool_bwd(k, p, activation, res, dy):
+    w, x, y, arg = res
+    ph, pw = y.shape[2], y.shape[3]
+    d = (dy * _act_grad(activation, y)).transpose(1, 0, 2, 3)             # [F, N, ph, pw]
+    arg = arg.transpose(1, 0, 2, 3)
+    taps = _phase_slices(x, k, p, ph, pw)
+    # rows: (phase, image, cell) for each tap; columns: the same for each filter
+    patches = jnp.stack([jnp.stack([taps[q][t] for q in range(p * p)])
+                         for t in range(k * k)]).reshape(k * k, -1)        # [k*k, M]
+    won = jnp.stack([jnp.where(arg == q, d, 0.0) for q in range(p * p)], axis=1)
+    dw = (patches @ won.reshape(won.shape[0], -1).T).reshape(w.shape)
+    return dw, d.sum(axis=(1, 2, 3)), None
+
+
+conv_pool.defvjp(_conv_pool_fwd, _conv_pool_bwd)
+
+
+def _fast_pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
+    """``_pooled`` by ``conv_pool`` (equal up to rounding)."""
+    if net.conv_activation not in MONOTONE:
+        return _pooled(params, net, images)
+    w = params["conv"]["w"][:, :, 0, :]
+    return conv_pool(w, params["conv"]["b"], images, net.kernel, net.pool,
+                     net.conv_activation)
+
+
+@functools.cache
+def _hand_windows(net: NetworkConfig):
+    """The hands with a box, and one window size (rows, columns of pooled cells) that holds
+    every hand's box, each window placed over its box inside the grid: all hands are then
+    corrected in one batched computation. Cells of a window outside its hand's box see
+    no overlay, so their correction is exactly zero."""
+    _, hand_boxes, _ = variant_boxes(net)
     ph, pw = net.pooled_shape()
-    w3 = params["hidden3"]["w"].reshape(ph, pw, net.filters, -1)[r0:r1, c0:c1]
-    return diff.reshape(diff.shape[0], -1) @ w3.reshape(-1, w3.shape[-1])
+    hands = tuple(h for h, box in enumerate(hand_boxes) if box is not None)
+    if not hands:
+        return (), 0, 0, ()
+    nr = max(hand_boxes[h][1] - hand_boxes[h][0] for h in hands)
+    nc = max(hand_boxes[h][3] - hand_boxes[h][2] for h in hands)
+    starts = tuple((min(hand_boxes[h][0], ph - nr), min(hand_boxes[h][2], pw - nc))
+                   for h in hands)
+    return hands, nr, nc, starts
+
+
+def _corrections(params, net: NetworkConfig, balls, pooled, overlays, starts, nr, nc):
+    """Hidden 3 pre-activation change [L, O, hidden3] when each of ``overlays`` [H, W] is
+    added to the ball images [L, H, W] (then clipped), computed on the nr x nc pooled
+    cells from its ``start`` alone; ``pooled`` [L, F, ph, pw] are the plain images'.
+
+    The O crops lie side by side in one wide image per layout (each crop's width rounded
+    up to a multiple of the pool, so its cells align), which keeps the arrays' minor
+    dimension long; cells that straddle two crops are computed and dropped."""
+    k, p = net.kernel, net.pool
+    hc, wc = nr * p + k - 1, nc * p + k - 1
+    stride = -(-wc // p)                                  # pooled columns per crop
+    crops = [jnp.minimum(balls[:, r * p:r * p + hc, c * p:c * p + wc]
+                         + ov[r * p:r * p + hc, c * p:c * p + wc], 1.0)
+             for ov, (r, c) in zip(overlays, starts)]
+    pad = [(0, 0), (0, 0), (0, stride * p - wc)]
+    wide = jnp.concatenate([jnp.pad(cr, pad) for cr in crops], axis=2)     # [L, hc, O*s*p]
+    cells = _fast_pooled(params, net, wide)                               # [L, F, nr, ~O*s]
+    n_layouts, n_over = balls.shape[0], len(overlays)
+    cells = jnp.pad(cells, [(0, 0)] * 3 + [(0, n_over * stride - cells.shape[3])])
+    cells = cells.reshape(n_layouts, net.filters, nr, n_over, stride)[..., :nc]
+    plain = jnp.stack([pooled[:, :, r:r + nr, c:c + nc] for r, c in starts], axis=3)
+    return _window_dot(cells - plain, params["hidden3"]["w"], tuple(starts),
+                       net.pooled_shape())
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2, 3))
+def _window_dot(diff, w3, starts, grid):
+    """sum over (f, r, c) of diff [L, F, nr, O, nc] times the Hidden 3 weight of pooled
+    cell (f, r_o + r, c_o + c) -> [L, O, hidden3]: one 2-D matmul per window (XLA:CPU
+    runs these far faster than one batched einsum). The backward pass adds each
+    window's weight gradient into its place in one buffer, in place, instead of summing
+    one padded full-size copy per window."""
+    return _window_dot_fwd(diff, w3, starts, grid)[0]
+
+
+def _window_parts(diff, w3, starts, grid):
+    """Per window: diff [L, X] and its weights [X, h3]."""
+    nr, nc = diff.shape[2], diff.shape[4]
+    w3v = w3.reshape(-1, *grid, w3.shape[-1])                             # [F, ph, pw, h3]
+    d = [diff[:, :, :, o].reshape(diff.shape[0], -1) for o in range(len(starts))]
+    w = [w3v[:, r:r + nr, c:c + nc].reshape(-1, w3.shape[-1]) for r, c in starts]
+    return d, w
+
+
+def _window_dot_fwd(diff, w3, starts, grid):
+    d, w = _window_parts(diff, w3, starts, grid)
+    return jnp.stack([a @ b for a, b in zip(d, w)], axis=1), (diff, w3)
+
+
+def _window_dot_bwd(starts, grid, res, ct):
+    diff, w3 = res
+    n_layouts, n_filters, nr, _, nc = diff.shape
+    d, w = _window_parts(diff, w3, starts, grid)
+    d_diff = jnp.stack([(ct[:, o] @ w[o].T).reshape(n_layouts, n_filters, nr, nc)
+                        for o in range(len(starts))], axis=3)
+    dw = jnp.zeros((n_filters, *grid, w3.shape[1]), w3.dtype)
+    for o, (r, c) in enumerate(starts):
+        g = (d[o].T @ ct[:, o]).reshape(n_filters, nr, nc, -1)
+        at = (0, r, c, 0)
+        dw = jax.lax.dynamic_update_slice(dw, jax.lax.dynamic_slice(dw, at, g.shape) + g, at)
+    return d_diff, dw.reshape(w3.shape)
+
+
+_window_dot.defvjp(_window_dot_fwd, _window_dot_bwd)
+
+
+def _box_corrections(params, net, balls, pooled, overlay, box):
+    r0, r1, c0, c1 = box
+    return _corrections(params, net, balls, pooled, [overlay], [(r0, c0)], r1 - r0,
+                        c1 - c0)[:, 0]
 
 
 def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
@@ -184,22 +345,86 @@ def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.
     3 is linear before its activation: exact up to rounding)."""
     if path == "variants":
         frames = variants(scene, balls)
-        table = encode(params, net, frames.reshape(-1, *balls.shape[1:]))
+        table = encode(params, net, frames.reshape(-1, *balls.shape[1:]), fast=True)
         return table.reshape(*frames.shape[:3], -1)
-    line_box, hand_boxes, joint = variant_boxes(net)
-    base = encode(params, net, balls)                                      # [L, hidden3]
+    line_box, _, joint = variant_boxes(net)
+    pooled = _fast_pooled(params, net, balls)                              # [L, F, ph, pw]
+    base = (pooled.reshape(pooled.shape[0], -1) @ params["hidden3"]["w"]
+            + params["hidden3"]["b"])                                      # [L, hidden3]
     zero = jnp.zeros_like(base)
-    d_line = (_correction(params, net, balls, scene.line, line_box)
+    d_line = (_box_corrections(params, net, balls, pooled, scene.line, line_box)
               if line_box is not None else zero)
-    d_hand = jnp.stack([_correction(params, net, balls, scene.hands[h], box)
-                        if box is not None else zero for h, box in enumerate(hand_boxes)],
-                       axis=1)                                             # [L, 12, h3]
-    off = base[:, None] + d_hand
+    hands, nr, nc, starts = _hand_windows(net)
+    d_hand = [zero] * N_HANDS
+    if hands:
+        d = _corrections(params, net, balls, pooled, [scene.hands[h] for h in hands],
+                         starts, nr, nc)
+        for i, h in enumerate(hands):
+            d_hand[h] = d[:, i]
+    off = base[:, None] + jnp.stack(d_hand, axis=1)                        # [L, 12, h3]
     on = off + d_line[:, None]
     for h, box in joint:  # overlapping line and hand: one correction over the union
         both = jnp.minimum(scene.line + scene.hands[h], 1.0)
-        on = on.at[:, h].set(base + _correction(params, net, balls, both, box))
+        on = on.at[:, h].set(base + _box_corrections(params, net, balls, pooled, both, box))
     return jnp.stack([off, on], axis=1)
+
+
+# The fast paths' recurrence. Hidden 3 is a function of the frame alone, so its
+# contribution to Hidden 4, act3(pre3) @ W4[:hidden3], is one matmul over the table of
+# frames (G), and a step only gathers its row. The scan carries the closed loop; its
+# backward pass is written out so that each step does one matmul (the cotangent through
+# the recurrence) and every weight gradient is one matmul over all steps afterwards,
+# instead of fifteen small accumulations. The Number and Gesture outputs are computed
+# from all steps' Hidden 4 at once, outside the scan.
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(9,))
+def closed_loop(G, c, U, wg, bg, gestures, row0, own, puppet, activation: str):
+    """Hidden 4 [15, B, h4] and the hand in each step's image [15, B].
+
+    G [R, h4]: each frame's input to Hidden 4 (a row per (layout, line, hand)); c [B, h4]:
+    the triggers' input plus the bias; U: the context weights; the step's frame is row
+    ``row0 + hand``, ``hand`` the posture nearest the last gesture output (own) or the
+    puppet's [15, B]."""
+    return _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, own, puppet, activation)[0]
+
+
+def _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, own, puppet, activation):
+    act = ACTIVATION_FNS[activation]
+
+    def step(carry, puppet_hand):
+        h, seen = carry                      # seen: nearest posture of the last gesture
+        hand = jnp.where(own, seen, puppet_hand)
+        h = act(G[row0 + hand] + c + h @ U)
+        gesture = jax.nn.sigmoid(h @ wg + bg)
+        seen = nearest_posture(gesture, gestures).astype(jnp.int32)
+        return (h, seen), (h, hand)
+
+    h0 = jnp.zeros(c.shape, c.dtype)
+    seen0 = jnp.full(row0.shape, render.NO_HAND, jnp.int32)               # nothing at t = 0
+    _, (hs, hands) = jax.lax.scan(step, (h0, seen0), puppet)
+    return (hs, hands), (G, U, hs, hands, row0)
+
+
+def _closed_loop_bwd(activation, res, cts):
+    G, U, hs, hands, row0 = res
+    d_hs = cts[0]
+    slope = _act_grad(activation, hs)
+
+    def back(dh, xs):
+        d_out, s = xs
+        dz = (d_out + dh) * s
+        return dz @ U.T, dz
+
+    _, dz = jax.lax.scan(back, jnp.zeros_like(hs[0]), (d_hs, slope), reverse=True)
+    prev = jnp.concatenate([jnp.zeros_like(hs[:1]), hs[:-1]])            # h_{t-1}
+    n = hs.shape[-1]
+    dU = prev.reshape(-1, n).T @ dz.reshape(-1, n)
+    rows = (row0[None] + hands).reshape(-1)
+    dG = jnp.zeros_like(G).at[rows].add(dz.reshape(-1, n))
+    return dG, dz.sum(axis=0), dU, None, None, None, None, None, None
+
+
+closed_loop.defvjp(_closed_loop_fwd, _closed_loop_bwd)
 
 
 def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
@@ -212,20 +437,12 @@ def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.A
         raise ValueError(f"unknown path {path!r}; known: {PATHS}")
     tg = seqs.targets
     batch = seqs.layout.shape[0]
-    visual = tg.visual.astype(jnp.int32)                                   # [B]
     if path != "plain":
-        n_layouts = balls.shape[0]
-        table = encode_variants(params, net, scene, balls, path)
-        table = table.reshape(n_layouts * N_VARIANTS, -1)                  # [L*24, hidden3]
-        row0 = seqs.layout * N_VARIANTS + visual * N_HANDS                 # [B]
+        return _fast_unroll(params, net, scene, balls, seqs, path)
 
-        def pre3_of(hand):
-            return table[row0 + hand]
-    else:
-        def pre3_of(hand):
-            frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None],
-                                    hand)
-            return encode(params, net, frames)
+    def pre3_of(hand):
+        frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], hand)
+        return encode(params, net, frames)
 
     own = tg.own_hand
 
@@ -243,3 +460,21 @@ def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.A
     swap = lambda a: jnp.swapaxes(a, 0, 1)
     return Outputs(swap(logits), swap(gesture), swap(hand))
 
+
+
+def _fast_unroll(params, net, scene, balls, seqs, path):
+    tg = seqs.targets
+    n_layouts, h3 = balls.shape[0], net.hidden3
+    table = encode_variants(params, net, scene, balls, path)
+    a3 = ACTIVATION_FNS[net.hidden3_activation](table.reshape(n_layouts * N_VARIANTS, h3))
+    w4 = params["hidden4"]["w"]
+    G = a3 @ w4[:h3]                                                       # [L*24, h4]
+    c = tg.trigger @ w4[h3:] + params["hidden4"]["b"]                      # [B, h4]
+    row0 = seqs.layout * N_VARIANTS + tg.visual.astype(jnp.int32) * N_HANDS
+    g = params["gesture"]
+    hs, hand = closed_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures,
+                           row0, tg.own_hand, tg.puppet_hand.T, net.hidden4_activation)
+    hs = jnp.swapaxes(hs, 0, 1)                                            # [B, 15, h4]
+    logits = hs @ params["number"]["w"] + params["number"]["b"]
+    gesture = jax.nn.sigmoid(hs @ g["w"] + g["b"])
+    return Outputs(logits, gesture, hand.T)

@@ -122,10 +122,12 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
     def chunk(params, scene, train, start, etas, keys, schedule):
-        def per_seed(xs):
+        def per_seed(xs, shared):
             p, tr, eta, key = xs
+            scene, start, schedule = shared
             return one_seed(p, scene, tr, start, eta, key, schedule)
-        params, (ls, skills) = over_seeds(per_seed, (params, train, etas, keys), batch)
+        params, (ls, skills) = over_seeds(per_seed, (params, train, etas, keys),
+                                          (scene, start, schedule), batch)
         return params, ls, skills
     return jax.jit(chunk)
 
@@ -136,27 +138,50 @@ def make_evaluate(cfg: Config, batch: int | None = None):
     net = cfg.network
 
     def evaluate(params, scene, test):
-        return over_seeds(lambda xs: evaluation.evaluate(xs[0], net, scene, xs[1]),
-                          (params, test), batch)
+        return over_seeds(lambda xs, sc: evaluation.evaluate(xs[0], net, sc, xs[1]),
+                          (params, test), scene, batch)
     return jax.jit(evaluate)
 
 
-# How the seed axis is batched inside the one jitted program: ``lax.map`` over seeds one
-# at a time (None), or ``jax.vmap`` over groups of this many. Measured on 2 CPU cores
-# (docs/design.md): mapping one seed at a time is faster than vmap, whose batched
-# convolutions and larger temporaries do not fit the caches. Results agree either way.
+# How the seed axis is batched inside the one jitted program. The seeds are split into
+# one contiguous shard per device (``jcount`` makes one CPU device per core, see
+# ``jcount/__init__.py``), and each device maps over its seeds: ``lax.map`` one at a time
+# (None), or ``jax.vmap`` over groups of this many. Measured on 2 CPU cores
+# (docs/design.md): one device per core running one seed at a time is fastest; XLA's
+# small matmuls gain little from its own threads, and vmap's batched temporaries do not
+# fit the caches. Results agree either way (tested).
 SEED_BATCH: int | None = None
 
 
-def over_seeds(f, xs, batch: int | None = None):
-    """``f`` applied to every seed's slice of ``xs`` (leading seed axis), in one program."""
+def _map_seeds(f, xs, shared, batch):
+    n = jax.tree.leaves(xs)[0].shape[0]
+    g = lambda x: f(x, shared)
+    if batch is None or batch <= 1:
+        return jax.lax.map(g, xs)
+    if batch >= n:
+        return jax.vmap(g)(xs)
+    return jax.lax.map(g, xs, batch_size=batch)
+
+
+def over_seeds(f, xs, shared=(), batch: int | None = None):
+    """``f(x, shared)`` for every seed's slice ``x`` of ``xs`` (leading seed axis), in one
+    program: seeds sharded over the devices, ``shared`` replicated. A seed count that the
+    devices do not divide is padded with copies of the last seed, dropped afterwards."""
     batch = SEED_BATCH if batch is None else batch
     n = jax.tree.leaves(xs)[0].shape[0]
-    if batch is None or batch <= 1:
-        return jax.lax.map(f, xs)
-    if batch >= n:
-        return jax.vmap(f)(xs)
-    return jax.lax.map(f, xs, batch_size=batch)
+    devices = jax.devices()
+    n_dev = min(len(devices), n)
+    if n_dev <= 1:
+        return _map_seeds(f, xs, shared, batch)
+    pad = -n % n_dev
+    if pad:
+        xs = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), xs)
+    mesh = jax.sharding.Mesh(np.asarray(devices[:n_dev]), ("seeds",))
+    spec = jax.sharding.PartitionSpec("seeds")
+    out = jax.shard_map(lambda x, s: _map_seeds(f, x, s, batch), mesh=mesh,
+                        in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec,
+                        check_vma=False)(xs, shared)
+    return jax.tree.map(lambda a: a[:n], out) if pad else out
 
 
 # ---------------------------------------------------------------------------------------
@@ -554,6 +579,12 @@ def final_accuracy(acc: np.ndarray, metric: int) -> dict[str, float]:
     return {s: round(float(np.mean(last[:, i])), 4) for i, s in enumerate(SKILLS)}
 
 
+def peak_rss_bytes() -> int:
+    """This process's peak resident memory so far."""
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
+
+
 def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
     main = metrics[cfg.main.name]
     summary = {
@@ -572,6 +603,8 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
         summary[skill] = summary["final_number_accuracy"][skill]
     if wall_s is not None:
         summary["wall_s"] = round(wall_s, 1)
+        summary["peak_rss_gb"] = round(peak_rss_bytes() / 2 ** 30, 2)
+        summary["devices"] = len(jax.devices())
     if any(math.isnan(v) for v in summary["final_number_accuracy"].values()):
         raise AssertionError("a final metric is NaN")
     return summary
