@@ -13,6 +13,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jcount import run, studies
 from jcount.scene import render
@@ -32,9 +33,13 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched)
     jax.block_until_ready(out)
     first = time.perf_counter() - t
+    # The first chunk's output params are sharded over the devices, so the second call
+    # compiles once more (as in a run); time from the third.
+    out = chunk(out[0], scene, train, jnp.int32(cfg.eval_every), etas, keys.schedule, sched)
+    jax.block_until_ready(out)
     t = time.perf_counter()
     for r in range(repeats):
-        out = chunk(out[0], scene, train, jnp.int32((r + 1) * cfg.eval_every), etas,
+        out = chunk(out[0], scene, train, jnp.int32((r + 2) * cfg.eval_every), etas,
                     keys.schedule, sched)
     jax.block_until_ready(out)
     return first, (time.perf_counter() - t) / repeats
@@ -62,92 +67,168 @@ def _encoder_macs(net, h: int, w: int) -> int:
 
 
 def flops_per_iteration(cfg, n_sequences: int, path: str) -> float:
-    """FLOPs (2 x multiply-adds; backward counted as 2x forward) of one SGD iteration,
-    from the shapes: the encoder and the recurrent part."""
+    """FLOPs (2 x multiply-adds; backward counted as 2x forward) of one SGD iteration, from
+    the shapes of what each path computes: the encoder and the recurrent part."""
     from jcount import network
     from jcount.scene import camera
     net = cfg.network
+    k, p, f, h3, h4 = net.kernel, net.pool, net.filters, net.hidden3, net.hidden4
+    steps = n_sequences * 15
     full = _encoder_macs(net, camera.HEIGHT, camera.WIDTH)
-    if path == "plain":
-        enc = n_sequences * 15 * full
-    elif path == "variants":
-        enc = 10 * 24 * full
-    else:
-        line_box, hand_boxes, joint = network.variant_boxes(net)
-        k, p = net.kernel, net.pool
-        region = lambda b: 2 * _encoder_macs(  # noqa: E731  (with and without overlay)
-            net, (b[1] - b[0]) * p + k - 1, (b[3] - b[2]) * p + k - 1)
-        boxes = [line_box, *hand_boxes] + [b for _, b in joint]
-        enc = 10 * (full + sum(region(b) for b in boxes if b is not None))
-    rec = n_sequences * 15 * (net.hidden4 * (net.hidden3 + 2 + net.hidden4 + 11 + 7))
-    return 2.0 * 3.0 * (enc + rec)
+    heads = steps * h4 * (network.N_WORDS + network.N_JOINTS)
+    if path == "plain":  # every step's frame encoded; Hidden 4 from [Hidden 3, triggers]
+        return 6.0 * (steps * full + steps * h4 * (h3 + 2 + h4) + heads)
+    frames = 10 * network.N_VARIANTS
+    table = frames * h3 * h4 + steps * h4 * h4 + heads          # G, the recurrence, heads
+    if path == "variants":
+        return 6.0 * (frames * full + table)
+    line_box, _, joint = network.variant_boxes(net)
+    hands, nr, nc, _ = network._hand_windows(net)
+
+    def window(rows, cols, n):  # conv over the crops, then the window matmul
+        conv = (rows * p) * (cols * p) * f * k * k
+        return n * (conv + rows * cols * f * h3)
+    corr = window(nr, nc, len(hands))
+    for box in [line_box] + [b for _, b in joint]:
+        if box is not None:
+            corr += window(box[1] - box[0], box[3] - box[2], 1)
+    return 6.0 * (10 * (full + corr) + table)
 
 
-def bench(many: int = 30, iterations: int = 4, plain: bool = True) -> dict:
+def peak_gflops(n: int = 2048, repeats: int = 3) -> float:
+    """The machine's practical float32 peak: an n^3 matmul on every device at once (one
+    per core, as a run uses them), in JAX."""
+    devices = jax.devices()
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
+    spec = jax.sharding.PartitionSpec("d")
+    f = jax.jit(jax.shard_map(lambda a: a[0][None] @ a[0], mesh=mesh, in_specs=spec,
+                              out_specs=spec))
+    a = jax.random.normal(jax.random.key(0), (len(devices), n, n), jnp.float32)
+    a = jax.device_put(a, jax.sharding.NamedSharding(mesh, spec))
+    jax.block_until_ready(f(a))
+    t = time.perf_counter()
+    for _ in range(repeats):
+        out = f(a)
+    jax.block_until_ready(out)
+    return 2.0 * n ** 3 * len(devices) * repeats / (time.perf_counter() - t) / 1e9
+
+
+def _torch_rows(cfg, iterations: int) -> list[dict]:
+    from jcount import bench_torch
+    if not bench_torch.available():
+        return []
+    cores = os.cpu_count() or 1
+    gflop = flops_per_iteration(cfg, cfg.main.n_sub_batches * 10, "plain") / 1e9
+    rows = []
+    for bf16 in (False, True):
+        for procs, threads in ((1, cores), (cores, 1)):
+            rate = bench_torch.seed_it_per_s(iterations, procs, threads, bf16)
+            rows.append({"path": "pytorch loop" + (" bf16" if bf16 else ""),
+                         "seeds": procs, "batching": f"{procs} proc x {threads} thread",
+                         "seed_it_per_s": round(rate, 2), "first_call_s": None,
+                         "gflop_per_seed_it": round(gflop, 3),
+                         "gflop_per_s": round(rate * gflop, 1)})
+    return rows
+
+
+def bench(many: int = 30, iterations: int = 4, plain: bool = True,
+          torch: bool = True) -> dict:
     """Measure; ``iterations`` per timed chunk (small: the plain path is slow)."""
     cfg = studies.study_config(2, "paper")
     cfg = dataclasses.replace(cfg, eval_every=iterations,
                               main=dataclasses.replace(cfg.main, iterations=iterations))
     stage = cfg.main
     batch = stage.n_sub_batches * 10
+    peak = peak_gflops()
+    rows = _torch_rows(cfg, max(iterations, 3)) if torch else []
     cases = [("local", 1, None), ("variants", 1, None)]
     if plain:
         cases.append(("plain", 1, None))
-    cases += [("local", many, None), ("local", many, many), ("variants", many, None)]
+    cases += [("local", many, None), ("local", many, many)]
     if plain:
         cases.append(("plain", many, None))
-    rows = []
     for path, n_seeds, seed_batch in cases:
-        first, per_chunk = _time_chunk(cfg, stage, n_seeds, path, repeats=2,
+        reps = 1 if path == "plain" else 3
+        first, per_chunk = _time_chunk(cfg, stage, n_seeds, path, repeats=reps,
                                        seed_batch=seed_batch)
         rate = n_seeds * iterations / per_chunk
         gflop = flops_per_iteration(cfg, batch, path) / 1e9
         rows.append({"path": path, "seeds": n_seeds,
-                     "batching": "vmap" if seed_batch else "lax.map",
+                     "batching": ("vmap" if seed_batch else "lax.map") +
+                                 f" on {min(len(jax.devices()), n_seeds)} device(s)",
                      "seed_it_per_s": round(rate, 2), "first_call_s": round(first, 1),
                      "gflop_per_seed_it": round(gflop, 3),
                      "gflop_per_s": round(rate * gflop, 1)})
     ev1 = _time_eval(studies.study_config(2, "paper"), 1, 2)
     evn = _time_eval(studies.study_config(2, "paper"), many, 1)
-    fast_many = next(r for r in rows if r["path"] == "local" and r["seeds"] == many)
+    fast_many = max((r for r in rows if r["path"] == "local" and r["seeds"] == many),
+                    key=lambda r: r["seed_it_per_s"])
+    torch_best = max((r["seed_it_per_s"] for r in rows if r["path"] == "pytorch loop"),
+                     default=None)
     paper = studies.study_config(2, "paper")
     iters = sum(s.iterations for s in paper.stages)
     points = sum(s.iterations // paper.eval_every + 1 for s in paper.stages)
     extra = 2 * len(paper.stages)  # close and far at each stage's last point
-    projected = iters * many / fast_many["seed_it_per_s"] + (points + extra) * evn
+    train_s = iters * many / fast_many["seed_it_per_s"]
     return {
-        "machine": {"cpu": platform.processor() or platform.machine(),
-                    "cores": os.cpu_count(),
-                    "devices": [str(d) for d in jax.devices()], "jax": jax.__version__},
+        "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(),
+                    "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
+                    "xla_flags": os.environ.get("XLA_FLAGS", ""),
+                    "peak_gflop_per_s": round(peak, 1)},
         "batch": batch, "iterations_per_chunk": iterations,
         "training": rows,
+        "fast_vs_pytorch": (round(fast_many["seed_it_per_s"] / torch_best, 1)
+                            if torch_best else None),
         "evaluation_s": {"1": round(ev1, 2), str(many): round(evn, 2)},
         "study2_paper_projection_s": {"seeds": many, "iterations": iters,
                                       "evaluations": points + extra,
-                                      "seconds": round(projected)},
+                                      "training": round(train_s),
+                                      "evaluation": round((points + extra) * evn),
+                                      "seconds": round(train_s + (points + extra) * evn)},
     }
 
 
+def _cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def format_table(result: dict) -> str:
-    lines = ["| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | first call s |",
-             "|---|---|---|---|---|---|---|"]
+    peak = result["machine"]["peak_gflop_per_s"]
+    lines = [("| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | % of peak "
+              "| first call s |"), "|---|---|---|---|---|---|---|---|"]
     for r in result["training"]:
+        first = "" if r["first_call_s"] is None else r["first_call_s"]
         lines.append(f"| {r['path']} | {r['seeds']} | {r['batching']} | "
                      f"{r['seed_it_per_s']} | {r['gflop_per_seed_it']} | {r['gflop_per_s']} "
-                     f"| {r['first_call_s']} |")
+                     f"| {100 * r['gflop_per_s'] / peak:.1f} | {first} |")
     ev = result["evaluation_s"]
     p = result["study2_paper_projection_s"]
-    lines += ["", "evaluation (3000 test sequences): " +
+    m = result["machine"]
+    lines += ["", (f"machine: {m['cpu']}, {m['cores']} cores, {len(m['devices'])} JAX "
+                   f"device(s); practical peak (2048^3 float32 matmul per device, all at "
+                   f"once): {peak} GFLOP/s"),
+              "evaluation (3000 test sequences): " +
               ", ".join(f"{k} seed(s) {v} s" for k, v in ev.items()),
-              "(first call: compile + one timed chunk)",
-              (f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
-               f"iterations + {p['evaluations']} evaluations = {p['seconds'] / 3600:.2f} h")]
+              "(first call: compile + one timed chunk)"]
+    if result.get("fast_vs_pytorch"):
+        lines.append(f"fast path, {p['seeds']} seeds, against the best PyTorch loop: "
+                     f"{result['fast_vs_pytorch']}x")
+    lines.append(f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
+                 f"iterations ({p['training']} s) + {p['evaluations']} evaluations "
+                 f"({p['evaluation']} s) = {p['seconds'] / 60:.0f} min")
     return "\n".join(lines)
 
 
 def main(as_json: bool = False, many: int = 30, iterations: int = 4,
-         out: str | None = "results/bench") -> None:
-    result = bench(many, iterations)
+         out: str | None = "results/bench", torch: bool = True) -> None:
+    result = bench(many, iterations, torch=torch)
     if out:
         from pathlib import Path
 

@@ -75,7 +75,7 @@ def _cmd_study(args: argparse.Namespace) -> None:
 def _cmd_bench(args: argparse.Namespace) -> None:
     from jcount import bench
     bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations,
-               out=args.out or None)
+               out=args.out or None, torch=not args.no_torch)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -123,6 +123,8 @@ def make_parser() -> argparse.ArgumentParser:
                        help="iterations per timed chunk [%(default)s]")
     bench.add_argument("--out", default="results/bench",
                        help="folder for bench.json and bench.md ('' for none) [%(default)s]")
+    bench.add_argument("--no-torch", action="store_true",
+                       help="skip the PyTorch loop (it runs when torch is installed)")
     bench.set_defaults(run=_cmd_bench)
     return parser
 

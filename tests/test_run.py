@@ -57,6 +57,7 @@ def test_study_writes_its_files_and_summary(study):
                 "puppet"):
         assert key in summary
     assert summary["study"] == 3 and summary["seeds"] == 2 and summary["iterations"] == 4
+    assert summary["peak_rss_gb"] > 0 and summary["devices"] == len(jax.devices())
     m = _metrics(out)
     acc = m["main/accuracy"]                       # [seed, point, set, skill, n, metric]
     assert acc.shape == (2, 3, 3, 6, 10, 3)
@@ -97,7 +98,7 @@ def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     assert sorted(a) == sorted(b)
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    drop = lambda s: {k: v for k, v in s.items() if k != "wall_s"}
+    drop = lambda s: {k: v for k, v in s.items() if k not in ("wall_s", "peak_rss_gb")}
     assert drop(resumed) == drop(summary)
     assert not ckpt.exists()
     with pytest.raises(JcountError, match="already complete"):
