@@ -29,10 +29,10 @@ def _data(n_batches: int, seed: int):
     for b in range(n_batches):
         batch = learning.Batch(layouts.Layouts(data.columns[b], data.keys[b]),
                                jnp.arange(6, dtype=jnp.int32))
-        tg = learning.sequences(batch).targets
+        seqs = learning.sequences(batch)
         out.append({"balls": np.asarray(learning.ball_images(scene, batch.layouts)),
-                    "layout": np.asarray(learning.sequences(batch).layout),
-                    **{k: np.asarray(v) for k, v in tg._asdict().items()}})
+                    "layout": np.asarray(seqs.layout),
+                    **{k: np.asarray(v) for k, v in seqs.targets._asdict().items()}})
     banks = {k: np.asarray(v) for k, v in scene._asdict().items()}
     return banks, out
 
