@@ -29,18 +29,20 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     chunk = run.make_chunk(cfg, stage, path, seed_batch)
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
     sched = jnp.zeros((2, 3), jnp.float32)
+    lengths = jnp.full((n_seeds,), stage.iterations, jnp.int32)
     t = time.perf_counter()
-    out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched)
+    out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched, lengths)
     jax.block_until_ready(out)
     first = time.perf_counter() - t
     # The first chunk's output params are sharded over the devices, so the second call
     # compiles once more (as in a run); time from the third.
-    out = chunk(out[0], scene, train, jnp.int32(cfg.eval_every), etas, keys.schedule, sched)
+    out = chunk(out[0], scene, train, jnp.int32(cfg.eval_every), etas, keys.schedule, sched,
+                lengths)
     jax.block_until_ready(out)
     t = time.perf_counter()
     for r in range(repeats):
         out = chunk(out[0], scene, train, jnp.int32((r + 2) * cfg.eval_every), etas,
-                    keys.schedule, sched)
+                    keys.schedule, sched, lengths)
     jax.block_until_ready(out)
     return first, (time.perf_counter() - t) / repeats
 
@@ -51,10 +53,11 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     tests = run.test_sets(cfg, keys, 0)["all"]
     scene = render.make_scene()
     evaluate = run.make_evaluate(cfg)
-    jax.block_until_ready(evaluate(params, scene, tests))
+    mask = jnp.ones((n_seeds,), bool)
+    jax.block_until_ready(evaluate(params, scene, tests, mask))
     t = time.perf_counter()
     for _ in range(repeats):
-        out = evaluate(params, scene, tests)
+        out = evaluate(params, scene, tests, mask)
     jax.block_until_ready(out)
     return (time.perf_counter() - t) / repeats
 

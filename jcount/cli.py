@@ -34,10 +34,21 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _study_number(text: str) -> int:
+def _study(text: str):
+    if text.endswith(".toml"):
+        return text
     if text not in ("1", "2", "3"):
-        raise argparse.ArgumentTypeError(f"unknown study {text!r}; known: 1, 2, 3")
+        raise argparse.ArgumentTypeError(f"unknown study {text!r}; known: 1, 2, 3 or a "
+                                         f"study .toml file")
     return int(text)
+
+
+def default_out(study, scale: str) -> str:
+    """results/study<N> at the paper's scale, results/study<N>-quick at the quick one (a
+    study file: its name instead of study<N>)."""
+    from pathlib import Path
+    name = Path(study).stem if isinstance(study, str) else f"study{study}"
+    return f"results/{name}" + ("" if scale == "paper" else f"-{scale}")
 
 
 def _cmd_pretrain(args: argparse.Namespace) -> None:
@@ -63,13 +74,23 @@ def _cmd_study(args: argparse.Namespace) -> None:
 
     from jcount import run, studies
     cfg = studies.study_config(args.study, args.scale)
-    out = args.out or f"results/study{args.study}-{args.scale}"
+    out = args.out or default_out(args.study, args.scale)
     summary = run.run_study(cfg, range(args.seeds), out, resume=args.resume,
                             progress=not args.quiet)
-    keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "count_point",
-                                    "count_nopoint", "puppet", "wall_s")}
+    keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "length",
+                                    "count_point", "count_nopoint", "puppet", "wall_s")}
     print(json.dumps(keep))
     print(f"wrote {out}/config.toml, metrics.npz, summary.json")
+    if not args.no_report:
+        from jcount import report
+        report.write_report(out)
+        print(f"wrote {out}/report.md and {out}/figures/")
+
+
+def _cmd_report(args: argparse.Namespace) -> None:
+    from jcount import report
+    path = report.write_report(args.run_dir)
+    print(f"wrote {path} and {path.parent / 'figures'}/")
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
@@ -107,13 +128,21 @@ def make_parser() -> argparse.ArgumentParser:
     study = sub.add_parser("study", help="run a study: pre-training (cached) and its main "
                                          "training; writes config.toml, metrics.npz, "
                                          "summary.json")
-    study.add_argument("study", type=_study_number, help="1, 2 or 3")
+    study.add_argument("study", type=_study, help="1, 2, 3 or a study .toml file (see "
+                                                  "jcount/studies/)")
     run_options(study, 4)
     study.add_argument("--out", default=None,
-                       help="output folder [results/study<N>-<scale>]")
+                       help="output folder [results/study<N> at paper scale, "
+                            "results/study<N>-quick at quick]")
     study.add_argument("--resume", action="store_true",
                        help="continue the run in --out from its last checkpoint")
+    study.add_argument("--no-report", action="store_true",
+                       help="skip report.md and figures/ (make them later: jcount report)")
     study.set_defaults(run=_cmd_study)
+
+    rep = sub.add_parser("report", help="statistics, figures and report.md of a study run")
+    rep.add_argument("run_dir", help="a folder a study wrote (config.toml, metrics.npz)")
+    rep.set_defaults(run=_cmd_report)
 
     bench = sub.add_parser("bench", help="measure training and evaluation throughput")
     bench.add_argument("--json", action="store_true", help="print JSON, not a table")

@@ -66,10 +66,20 @@ class StageConfig:
     train_number: bool = True                 # False: gesture pre-training's mask
     schedule: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     extra_sets_every_point: bool = False      # close/far at every point, not only the last
+    # Study 3's length search: one run per length and seed, in one program. Each run
+    # trains for its own length L (its schedule spans exactly L iterations) and is
+    # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
+    # ``iterations`` per seed.
+    lengths: tuple[int, ...] = ()
 
     @property
     def n_sub_batches(self) -> int:
         return len(self.skills) + (self.schedule is not None)
+
+    @property
+    def run_lengths(self) -> tuple[int, ...]:
+        """The training length of each run per seed (one unless a length search)."""
+        return self.lengths or (self.iterations,)
 
 
 @dataclass(frozen=True)
@@ -93,7 +103,13 @@ class Config:
         return self.pretraining + ((self.main,) if self.main is not None else ())
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        # A stage without a length search omits the field, so configs (and the digests
+        # that key cached pre-trained networks) read the same as before it existed.
+        for stage in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
+            if not stage["lengths"]:
+                del stage["lengths"]
+        return d
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
@@ -181,6 +197,22 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
             if abs(sum(probs) - 1.0) > 1e-6:
                 _fail(f"{where}.schedule", f"{end} probabilities must sum to 1, "
                                            f"got {list(probs)} (sum {sum(probs):g})")
+    if not isinstance(stage.lengths, tuple):
+        _fail(f"{where}.lengths", f"must be a list of iteration counts, got {stage.lengths!r}")
+    if stage.lengths:
+        if stage.schedule is None:
+            _fail(f"{where}.lengths", "a length search needs a schedule (Study 3)")
+        for length in stage.lengths:
+            _check_int(f"{where}.lengths", length, 1, 10_000_000)
+            if length % eval_every:
+                _fail(f"{where}.lengths", f"every length must be a multiple of eval_every "
+                                          f"({eval_every}), got {length}")
+        if list(stage.lengths) != sorted(set(stage.lengths)):
+            _fail(f"{where}.lengths", f"must be distinct and increasing, got "
+                                      f"{list(stage.lengths)}")
+        if stage.lengths[-1] != stage.iterations:
+            _fail(f"{where}.lengths", f"the longest length ({stage.lengths[-1]}) must equal "
+                                      f"iterations ({stage.iterations})")
 
 
 def validate(cfg: Config) -> None:
@@ -241,6 +273,8 @@ def _stage_from_dict(where: str, d: dict) -> StageConfig:
         d["skills"] = tuple(d["skills"])
     if d.get("schedule") is not None:
         d["schedule"] = tuple(tuple(p) for p in d["schedule"])
+    if isinstance(d.get("lengths"), list):
+        d["lengths"] = tuple(d["lengths"])
     try:
         return StageConfig(**d)
     except TypeError as e:

@@ -92,41 +92,58 @@ def schedule_probs(schedule: jax.Array, iteration, length) -> jax.Array:
     return (1.0 - s) * schedule[0] + s * schedule[1]
 
 
+def draw_counting_skill(key, schedule, iteration, length):
+    """Study 3: the counting sub-batch's skill id at ``iteration`` of a training of
+    ``length`` iterations, drawn from ``schedule_probs`` with the run's key."""
+    counting = jnp.asarray([skill_id(s) for s in COUNTING], jnp.int32)
+    p = schedule_probs(schedule, iteration, length)
+    return counting[jax.random.choice(jax.random.fold_in(key, iteration), 3, p=p)]
+
+
 @functools.lru_cache(maxsize=32)
 def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
                batch: int | None = None):
-    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all seeds
-    (``batch``: how the seed axis is batched, see ``over_seeds``).
+    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all runs (a run is
+    a seed, or a seed and a length in a length search; ``batch``: how the run axis is
+    batched, see ``over_seeds``).
 
-    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule)`` ->
-    ``(params, losses [S, n, 2], skills [S, n, n_sub])``."""
+    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule, lengths)``
+    -> ``(params, losses [R, n, 2], skills [R, n, n_sub])``. A run past its own length
+    stays as it is (losses NaN, skills -1); with ``lax.map`` over the runs its iterations
+    are skipped, not computed."""
     net, n_train = cfg.network, cfg.train_batches
     fixed = jnp.asarray([skill_id(s) for s in stage.skills], jnp.int32)
-    counting = jnp.asarray([skill_id(s) for s in COUNTING], jnp.int32)
-    length = stage.iterations
 
-    def one_seed(params, scene, train, start, etas, key, schedule):
-        def body(params, i):
-            it = start + i
+    def one_run(params, scene, train, start, etas, key, schedule, length):
+        def step(params, it):
             b = it % n_train
             lay = Layouts(train.columns[b], train.keys[b])
             skills = fixed
             if stage.schedule is not None:
-                p = schedule_probs(schedule, it, length)
-                drawn = counting[jax.random.choice(jax.random.fold_in(key, it), 3, p=p)]
+                drawn = draw_counting_skill(key, schedule, it, length)
                 skills = jnp.concatenate([fixed, drawn[None]])
             params, ls = learning.sgd_step(
                 params, net, scene, learning.Batch(lay, skills), etas,
                 train_number=stage.train_number, reduction=cfg.reduction, path=path)
             return params, (jnp.stack([ls.number, ls.gesture]), skills)
+
+        def frozen(params, it):
+            return params, (jnp.full((2,), jnp.nan, jnp.float32),
+                            jnp.full((stage.n_sub_batches,), -1, jnp.int32))
+
+        def body(params, i):
+            it = start + i
+            if not stage.lengths:
+                return step(params, it)
+            return jax.lax.cond(it < length, step, frozen, params, it)
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
-    def chunk(params, scene, train, start, etas, keys, schedule):
-        def per_seed(xs, shared):
-            p, tr, eta, key = xs
+    def chunk(params, scene, train, start, etas, keys, schedule, lengths):
+        def per_run(xs, shared):
+            p, tr, eta, key, length = xs
             scene, start, schedule = shared
-            return one_seed(p, scene, tr, start, eta, key, schedule)
-        params, (ls, skills) = over_seeds(per_seed, (params, train, etas, keys),
+            return one_run(p, scene, tr, start, eta, key, schedule, length)
+        params, (ls, skills) = over_seeds(per_run, (params, train, etas, keys, lengths),
                                           (scene, start, schedule), batch)
         return params, ls, skills
     return jax.jit(chunk)
@@ -134,12 +151,18 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
 
 @functools.lru_cache(maxsize=32)
 def make_evaluate(cfg: Config, batch: int | None = None):
-    """A jitted program: accuracies [S, 6, 10, 3] of all seeds on a test set."""
+    """A jitted program: accuracies [R, 6, 10, 3] of all runs on a test set; a run whose
+    ``mask`` is False is not evaluated (NaN)."""
     net = cfg.network
 
-    def evaluate(params, scene, test):
-        return over_seeds(lambda xs, sc: evaluation.evaluate(xs[0], net, sc, xs[1]),
-                          (params, test), scene, batch)
+    def one(params, scene, test, on):
+        nan = jnp.full((len(SKILLS), 10, len(evaluation.METRICS)), jnp.nan, jnp.float32)
+        return jax.lax.cond(on, lambda: evaluation.evaluate(params, net, scene, test),
+                            lambda: nan)
+
+    def evaluate(params, scene, test, mask):
+        return over_seeds(lambda xs, sc: one(xs[0], sc, xs[1], xs[2]),
+                          (params, test, mask), scene, batch)
     return jax.jit(evaluate)
 
 
@@ -191,11 +214,19 @@ def eval_points(stage: StageConfig, eval_every: int) -> np.ndarray:
     return np.arange(0, stage.iterations + 1, eval_every)
 
 
+def run_lengths(stage: StageConfig, n_runs: int) -> np.ndarray:
+    """Each run's training length. Runs are seed-major (seed 0 at every length, then seed
+    1, ...), so the contiguous shards of the devices get equal work when the shorter runs
+    stop."""
+    return np.tile(np.asarray(stage.run_lengths, np.int64), n_runs // len(stage.run_lengths))
+
+
 def empty_metrics(cfg: Config, stage: StageConfig, n_seeds: int) -> dict[str, np.ndarray]:
-    """A stage's metric arrays, NaN where not (yet) evaluated."""
+    """A stage's metric arrays (``n_seeds``: runs), NaN where not (yet) evaluated."""
     points = eval_points(stage, cfg.eval_every)
     return {
         "iterations": points,
+        "lengths": run_lengths(stage, n_seeds),
         # [seed, point, test set, skill, numerosity, metric]
         "accuracy": np.full((n_seeds, len(points), len(TEST_SETS), len(SKILLS), 10,
                              len(evaluation.METRICS)), np.nan, np.float32),
@@ -325,12 +356,19 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     return " ".join(parts)
 
 
-def _evaluate_point(evaluate, params, scene, tests, acc: np.ndarray, point: int,
-                    every_set: bool) -> None:
-    """Fill ``acc[:, point]``: the standard test set always, close and far too when
-    ``every_set``."""
-    for ti, name in enumerate(TEST_SETS[:None if every_set else 1]):
-        acc[:, point, ti] = np.asarray(evaluate(params, scene, tests[name]))
+def _evaluate_point(evaluate, params, scene, tests, m: dict, point: int,
+                    stage: StageConfig, eval_every: int) -> None:
+    """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
+    iteration is at most their length): the standard test set always; close and far at
+    every point if the stage asks, else at each run's last point."""
+    it = point * eval_every
+    active = it <= m["lengths"]
+    last = it == m["lengths"]
+    for ti, name in enumerate(TEST_SETS):
+        mask = active if (ti == 0 or stage.extra_sets_every_point) else last
+        if mask.any():
+            m["accuracy"][:, point, ti] = np.asarray(
+                evaluate(params, scene, tests[name], jnp.asarray(mask)))
 
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
@@ -364,24 +402,24 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             chunk = make_chunk(cfg, stage, path, seed_batch)
             etas = jnp.broadcast_to(jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32),
                                     (n, 2))
+            lengths = jnp.asarray(run_lengths(stage, n), jnp.int32)
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None
                                    else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
             start_chunk = first_chunk if si == first_stage else 0
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
-                _evaluate_point(evaluate, params, scene, tests, m["accuracy"], 0,
-                                stage.extra_sets_every_point)
+                _evaluate_point(evaluate, params, scene, tests, m, 0, stage, cfg.eval_every)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
                 params, ls, skills = chunk(params, scene, train, jnp.int32(start), etas,
-                                           keys.schedule, schedule)
+                                           keys.schedule, schedule, lengths)
                 sl = slice(start, start + cfg.eval_every)
                 m["loss"][:, sl] = np.asarray(ls)
                 m["skills"][:, sl] = np.asarray(skills)
-                _evaluate_point(evaluate, params, scene, tests, m["accuracy"], c + 1,
-                                c + 1 == n_chunks or stage.extra_sets_every_point)
+                _evaluate_point(evaluate, params, scene, tests, m, c + 1, stage,
+                                cfg.eval_every)
                 write_checkpoint(ckpt_path, digest, seeds,
                                  Checkpoint(si, c + 1, params, metrics))
                 bar.update(cfg.eval_every)
@@ -450,11 +488,17 @@ def load_pretrained(cfg: Config, seeds):
             for k in ("accuracy", "loss", "skills", "iterations"):
                 metrics[stage.name].setdefault(k, []).append(z[f"metrics/{stage.name}/{k}"])
     params = jax.tree.map(lambda *a: jnp.stack(a), *per_seed)
-    for stage in metrics.values():
-        stage["iterations"] = stage["iterations"][0]
+    for stage, m in zip(cfg.pretraining, metrics.values()):
+        m["iterations"] = m["iterations"][0]
         for k in ("accuracy", "loss", "skills"):
-            stage[k] = np.stack(stage[k])
+            m[k] = np.stack(m[k])
+        m["lengths"] = run_lengths(stage, len(seeds))
     return params, metrics
+
+
+def study_runs(stage: StageConfig, seeds) -> list[int]:
+    """The seed of every run of ``stage``: each seed once per length (seed-major)."""
+    return [s for s in seeds for _ in stage.run_lengths]
 
 
 def _run_dir_checkpoint(out: Path, cfg: Config, seeds) -> tuple[Path, str]:
@@ -516,7 +560,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
     out = Path(out)
     check_out_dir(out, cfg, seeds, resume)
     ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
-    ckpt = (read_checkpoint(ckpt_path, digest, seeds, cfg, (cfg.main,))
+    ckpt = (read_checkpoint(ckpt_path, digest, study_runs(cfg.main, seeds), cfg, (cfg.main,))
             if resume and ckpt_path.exists() else None)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -527,7 +571,11 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
-    params, metrics = run_stages(cfg, (cfg.main,), len(cfg.pretraining), seeds, params,
+    runs = study_runs(cfg.main, seeds)
+    if len(runs) > len(seeds):        # a length search: every length starts from the same
+        k = len(runs) // len(seeds)   # pre-trained network of each seed
+        params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
+    params, metrics = run_stages(cfg, (cfg.main,), len(cfg.pretraining), runs, params,
                                  ckpt_path=ckpt_path, digest=digest, resume=ckpt,
                                  progress=progress, stop_after=stop_after)
     metrics = {**pre_metrics, **metrics}
@@ -574,8 +622,14 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
 
 
 def final_accuracy(acc: np.ndarray, metric: int) -> dict[str, float]:
-    """Mean over seeds and numerosities at the last point, standard test set."""
-    last = acc[:, -1, 0, :, :, metric]                                     # [S, 6, 10]
+    """Mean over runs and numerosities at the last point, standard test set."""
+    return _skill_means(acc[:, -1], metric)
+
+
+def _skill_means(end: np.ndarray, metric: int) -> dict[str, float]:
+    """``end``: [runs, sets, skills, numerosities, metrics] -> mean per skill (standard
+    set)."""
+    last = end[:, 0, :, :, metric]                                         # [R, 6, 10]
     return {s: round(float(np.mean(last[:, i])), 4) for i, s in enumerate(SKILLS)}
 
 
@@ -585,15 +639,32 @@ def peak_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
 
 
+def _json_safe(x):
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
-    main = metrics[cfg.main.name]
+    """The run's summary: final accuracies (mean over seeds) at the end of the training,
+    or, in a length search, of the chosen length (Study 3: the one closest to the
+    children's 70 %), with the study's statistics (``jcount.analysis``)."""
+    from jcount import analysis
+    run = analysis.Run(Path("."), cfg, list(seeds), metrics, {})
+    stats = analysis.study_statistics(run)
+    length = stats["chosen_length"]
+    end = run.main["accuracy"][run.runs_of(length), run.point_of(length)]
     summary = {
         "study": cfg.study, "seeds": len(seeds), "seed_list": list(seeds),
-        "scale": cfg.scale, "iterations": cfg.main.iterations,
+        "scale": cfg.scale, "iterations": cfg.main.iterations, "length": length,
         "config_digest": cfg.digest(),
-        "final_number_accuracy": final_accuracy(main["accuracy"], 0),
-        "final_answer_accuracy": final_accuracy(main["accuracy"], 1),
-        "final_gesture_accuracy": final_accuracy(main["accuracy"], 2),
+        "final_number_accuracy": _skill_means(end, 0),
+        "final_answer_accuracy": _skill_means(end, 1),
+        "final_gesture_accuracy": _skill_means(end, 2),
         "pretraining": {
             s.name: {"number": final_accuracy(metrics[s.name]["accuracy"], 0),
                      "gesture": final_accuracy(metrics[s.name]["accuracy"], 2)}
@@ -601,10 +672,11 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
     }
     for skill in COUNTING:
         summary[skill] = summary["final_number_accuracy"][skill]
+    summary["statistics"] = analysis.headline(stats)
     if wall_s is not None:
         summary["wall_s"] = round(wall_s, 1)
         summary["peak_rss_gb"] = round(peak_rss_bytes() / 2 ** 30, 2)
         summary["devices"] = len(jax.devices())
     if any(math.isnan(v) for v in summary["final_number_accuracy"].values()):
         raise AssertionError("a final metric is NaN")
-    return summary
+    return _json_safe(summary)

@@ -98,3 +98,66 @@ def test_toml_errors(tmp_path):
     with pytest.raises(JcountError, match="does not exist"):
         config.load_toml(tmp_path / "missing.toml")
     assert Config().stages == ()
+
+
+def test_length_search_is_validated():
+    cfg = studies.study_config(3, "paper")
+    assert cfg.main.lengths == (1050, 2000) and cfg.main.run_lengths == (1050, 2000)
+    assert studies.study_config(2, "paper").main.run_lengths == (2000,)
+    bad = {
+        "length of 0": ((0, 2000), "must be in 1..", cfg.main),
+        "not a multiple": ((1025, 2000), "multiple of eval_every", cfg.main),
+        "unsorted": ((2000, 1050), "distinct and increasing", cfg.main),
+        "short": ((1050, 1500), r"longest length \(1500\) must equal iterations", cfg.main),
+        "no schedule": ((1000, 2000), "needs a schedule",
+                        studies.study_config(2, "paper").main),
+    }
+    for name, (lengths, message, main) in bad.items():
+        with pytest.raises(JcountError, match=rf"main \(main\)\.lengths: .*{message}"):
+            dataclasses.replace(cfg, main=dataclasses.replace(main, lengths=lengths))
+    # a stage without a length search writes no `lengths`, so the digests that key the
+    # cached pre-trained networks are what they were before the field existed
+    assert "lengths" not in cfg.to_dict()["pretraining"][0]
+    assert "lengths" in cfg.to_dict()["main"]
+
+
+def _study_file(tmp_path, text):
+    path = tmp_path / "mine.toml"
+    path.write_text(text)
+    return path
+
+
+MAIN = """study = 2
+[main]
+skills = ["do_nothing", "count_point"]
+iterations = 100
+eta_num = 0.001
+eta_gest = 0.002
+"""
+
+
+def test_study_files_load_and_name_their_errors(tmp_path):
+    cfg = studies.study_config(_study_file(tmp_path, MAIN + "[quick]\nmain = 50\n"), "quick")
+    assert cfg.study == 2 and cfg.main.skills == ("do_nothing", "count_point")
+    assert cfg.main.iterations == 50 and cfg.test_batches == 20
+    assert cfg.pretraining == studies.study_config(2, "quick").pretraining
+    net = studies.study_config(_study_file(tmp_path, MAIN + "[network]\nhidden4 = 20\n"))
+    assert net.network.hidden4 == 20 and net.main.iterations == 100
+    cases = [
+        (MAIN.replace('"count_point"', '"count_backwards"'),
+         "unknown skill 'count_backwards'"),
+        (MAIN + 'schedule = [[0.5, 0.5, 0.5], [1, 0, 0]]\n', "must sum to 1"),
+        (MAIN + 'lengths = [0, 100]\nschedule = [[1, 0, 0], [1, 0, 0]]\n',
+         r"lengths: must be in 1\.\."),
+        (MAIN.replace("study = 2", "study = 7"), "unknown study 7"),
+        (MAIN.replace("study = 2\n", ""), "needs `study"),
+        (MAIN + "[quick]\nmian = 5\n", r"\[quick\]: unknown field\(s\) \['mian'\]"),
+        ("colour = 1\n" + MAIN, r"unknown field\(s\) \['colour'\]"),
+        ("study = 1\n", r"needs a \[main\] table"),
+        ("study = = 1", "not valid TOML"),
+    ]
+    for text, message in cases:
+        with pytest.raises(JcountError, match=message):
+            studies.study_config(_study_file(tmp_path, text), "paper")
+    with pytest.raises(JcountError, match="does not exist"):
+        studies.study_config(tmp_path / "nowhere.toml")

@@ -14,13 +14,17 @@ from jcount import JcountError, run, studies
 from jcount.config import NetworkConfig
 
 
-def tiny(study=3, **net):
-    """Study ``study``'s protocol with a tiny network and 4-iteration stages."""
+def tiny(study=3, lengths=(2, 4), main=4, **net):
+    """Study ``study``'s protocol with a tiny network and 4-iteration stages; Study 3 as a
+    length search over ``lengths`` (the longest: ``main``)."""
     cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
-    shorten = lambda s: dataclasses.replace(s, iterations=4)
+    shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
+    stage = dataclasses.replace(cfg.main, iterations=main, lengths=())
+    if stage.schedule is not None:
+        stage = dataclasses.replace(stage, lengths=lengths)
     return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
-                               main=shorten(cfg.main))
+                               main=stage)
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +41,8 @@ def cache(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def study(cache, tmp_path_factory):
-    """An uninterrupted tiny Study 3 of seeds 0 and 1."""
+    """An uninterrupted tiny Study 3 of seeds 0 and 1, lengths 2 and 4: runs (seed, L)
+    = (0, 2), (0, 4), (1, 2), (1, 4)."""
     out = tmp_path_factory.mktemp("uninterrupted")
     summary = run.run_study(tiny(), [0, 1], out, progress=False)
     return out, summary
@@ -59,27 +64,55 @@ def test_study_writes_its_files_and_summary(study):
     assert summary["study"] == 3 and summary["seeds"] == 2 and summary["iterations"] == 4
     assert summary["peak_rss_gb"] > 0 and summary["devices"] == len(jax.devices())
     m = _metrics(out)
-    acc = m["main/accuracy"]                       # [seed, point, set, skill, n, metric]
-    assert acc.shape == (2, 3, 3, 6, 10, 3)
+    acc = m["main/accuracy"]                       # [run, point, set, skill, n, metric]
+    assert acc.shape == (4, 3, 3, 6, 10, 3)
     assert m["main/iterations"].tolist() == [0, 2, 4]
-    # Study 3 evaluates close and far at every point; the standard set everywhere
-    assert not np.isnan(acc).any()
+    assert m["main/lengths"].tolist() == [2, 4, 2, 4]
+    short, long = [0, 2], [1, 3]
+    # Study 3 evaluates close and far at every point of each run up to its own length
+    assert not np.isnan(acc[long]).any() and not np.isnan(acc[short, :2]).any()
+    assert np.isnan(acc[short, 2]).all()
     pre = m["gesture_pretraining/accuracy"]
-    assert not np.isnan(pre[:, :, 0]).any()
+    assert pre.shape[0] == 2 and not np.isnan(pre[:, :, 0]).any()
     assert np.isnan(pre[:, :-1, 1:]).all() and not np.isnan(pre[:, -1, 1:]).any()
-    mean = float(np.mean(acc[:, -1, 0, 3, :, 0]))
+    # the summary is at the chosen length, at its own end
+    L = summary["length"]
+    assert L in (2, 4) and summary["statistics"]["chosen_length"] == L
+    runs = short if L == 2 else long
+    mean = float(np.mean(acc[runs, L // 2, 0, 3, :, 0]))
     assert summary["count_point"] == pytest.approx(mean, abs=1e-4)
-    # the main training starts where pre-training ended: same network, fresh test set
-    assert m["main/loss"].shape == (2, 4, 2) and np.isfinite(m["main/loss"]).all()
+    st = summary["statistics"]
+    assert st["anova"]["df"] == [2, 3] and set(st["tukey"]) == {
+        "count_point-count_nopoint", "count_point-puppet", "count_nopoint-puppet"}
+    assert st["children"]["puppet"]["df"] == 20
+    # a run past its length is frozen: no loss, no skills drawn
+    loss = m["main/loss"]
+    assert loss.shape == (4, 4, 2) and np.isfinite(loss[:, :2]).all()
+    assert np.isnan(loss[short, 2:]).all() and np.isfinite(loss[long]).all()
+    assert (m["main/skills"][short, 2:] == -1).all()
+
+
+def test_a_length_in_the_search_equals_that_length_alone(study, tmp_path):
+    """The runs of L = 2 inside the search are the Study 3 of length 2, run alone: the
+    schedule of each length spans that length."""
+    out, _ = study
+    run.run_study(tiny(lengths=(), main=2), [0, 1], tmp_path, progress=False)
+    search, alone = _metrics(out), _metrics(tmp_path)
+    short = [0, 2]
+    np.testing.assert_array_equal(search["main/accuracy"][short, :2], alone["main/accuracy"])
+    np.testing.assert_array_equal(search["main/skills"][short, :2], alone["main/skills"])
+    np.testing.assert_allclose(search["main/loss"][short, :2], alone["main/loss"], rtol=1e-6)
 
 
 def test_seed_in_a_batch_equals_seed_alone(study, cache, tmp_path):
     out, _ = study
     alone = run.run_study(tiny(), [1], tmp_path / "alone", progress=False)
     both, one = _metrics(out), _metrics(tmp_path / "alone")
-    for key in ("main/accuracy", "recitation_pretraining/accuracy", "main/skills"):
-        np.testing.assert_array_equal(both[key][1], one[key][0], err_msg=key)
-    np.testing.assert_allclose(both["main/loss"][1], one["main/loss"][0], rtol=1e-5)
+    np.testing.assert_array_equal(both["recitation_pretraining/accuracy"][1],
+                                  one["recitation_pretraining/accuracy"][0])
+    for key in ("main/accuracy", "main/skills"):             # runs (1, 2) and (1, 4)
+        np.testing.assert_array_equal(both[key][[2, 3]], one[key], err_msg=key)
+    np.testing.assert_allclose(both["main/loss"][[2, 3]], one["main/loss"], rtol=1e-5)
     assert alone["seed_list"] == [1]
 
 
@@ -148,7 +181,7 @@ def test_vmapped_seeds_equal_mapped_seeds(cache, tmp_path):
 
 
 def test_study3_schedule():
-    sched = jnp.asarray(studies.STUDY3_SCHEDULE, jnp.float32)
+    sched = jnp.asarray(studies.study_config(3).main.schedule, jnp.float32)
     np.testing.assert_allclose(run.schedule_probs(sched, 0, 1050), [0.4, 0.0, 0.6])
     np.testing.assert_allclose(run.schedule_probs(sched, 1049, 1050), [0.81, 0.09, 0.10],
                                rtol=1e-6)
@@ -158,9 +191,22 @@ def test_study3_schedule():
 
 def test_study3_draws_counting_skills(study):
     out, _ = study
-    skills = _metrics(out)["main/skills"]                 # [seed, iteration, sub-batch]
+    skills = _metrics(out)["main/skills"][[1, 3]]         # [run, iteration, sub-batch]
     assert (skills[..., :3] == [0, 1, 2]).all()
-    assert set(np.unique(skills[..., 3])) <= {3, 5}       # count_nopoint has p ~ 0 early
+    assert set(np.unique(skills[..., 3])) <= {3, 4, 5}
+
+
+def test_schedule_draws_follow_the_probabilities():
+    """Draws at a fixed progress follow schedule_probs (s = 0, 0.5, 1): 4000 draws each,
+    every frequency within 4 standard errors."""
+    sched = jnp.asarray(studies.study_config(3).main.schedule, jnp.float32)
+    keys = jax.random.split(jax.random.PRNGKey(7), 4000)
+    for it, length in ((0, 101), (50, 101), (100, 101)):
+        draw = jax.vmap(lambda k: run.draw_counting_skill(k, sched, it, length))(keys)
+        freq = np.bincount(np.asarray(draw) - 3, minlength=3) / len(keys)
+        p = np.asarray(run.schedule_probs(sched, it, length))
+        se = np.sqrt(p * (1 - p) / len(keys))
+        assert np.all(np.abs(freq - p) <= 4 * se + 1e-9), (it, freq, p)
 
 
 def test_resume_errors_name_the_problem(study, tmp_path):
@@ -197,3 +243,23 @@ def test_bad_run_arguments(cache, tmp_path):
     with pytest.raises(JcountError, match="is a file"):
         run.run_study(tiny(), [0], blocker, progress=False)
     assert blocker.read_text() == "keep me"
+
+
+def test_report_of_a_study(study, tmp_path):
+    import shutil
+
+    from jcount import report
+    out = tmp_path / "run"
+    shutil.copytree(study[0], out)
+    path = report.write_report(out)
+    text = path.read_text()
+    for part in ("one-way ANOVA over skills 4-6 | F(2, 3) = ", "Tukey HSD: pointing vs puppet",
+                 "vs children, puppet", "t(20) = ", "## Length search", "## At L = ",
+                 "![children.png](figures/children.png)"):
+        assert part in text, part
+    assert sorted(os.listdir(out / "figures")) == [
+        "accuracy_L2.png", "accuracy_L4.png", "children.png", "distance.png",
+        "length_search.png", "pretraining.png", "schedule.png", "set_size.png"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["statistics"]["chosen_length"] == summary["length"]
+    assert json.loads((out / "statistics.json").read_text())["lengths"] == [2, 4]

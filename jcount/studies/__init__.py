@@ -1,0 +1,129 @@
+"""The paper's three studies (paper, "Experimental studies"; SPEC section 6), defined by
+the TOML files beside this module, at the paper's scale or a quick one.
+
+A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), an optional
+``description``, the ``[main]`` training stage (the fields of ``StageConfig``), optionally
+``[network]`` and top-level ``Config`` fields, and ``[quick]``: the quick scale's
+iteration counts (``main``, and ``lengths`` for a length search). ``pretraining.toml``
+holds the two pre-training sessions every study shares. ``jcount study FILE.toml`` runs a
+study file of your own.
+"""
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from jcount import JcountError
+from jcount.config import SCALES, Config, NetworkConfig, StageConfig, from_dict
+
+STUDIES = (1, 2, 3)
+
+# The children of Alibali & DiRusso (1999), small sets (7-10), percent correct.
+CHILDREN = {"count_point": 0.825, "count_nopoint": 0.50, "puppet": 0.775}
+CHILDREN_N = 20
+CHILDREN_TRIALS = 2         # small-set trials per child and condition
+CHILDREN_MEAN = sum(CHILDREN.values()) / len(CHILDREN)      # 0.70: Study 3's target
+
+_STUDY_KEYS = {"study", "description", "main", "quick", "network"} | {
+    f.name for f in dataclasses.fields(Config)} - {"pretraining", "scale", "study"}
+
+
+def _read(path: Path, where: str) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise JcountError(f"study file {path} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise JcountError(f"{where} is not valid TOML: {e}") from None
+
+
+def _packaged(name: str) -> dict:
+    text = resources.files(__name__).joinpath(name).read_text()
+    return tomllib.loads(text)
+
+
+def check_study(study) -> int:
+    try:
+        study = int(study)
+    except (TypeError, ValueError):
+        study = None
+    if study not in STUDIES:
+        raise JcountError(f"unknown study {study!r}; known: 1, 2, 3 (or a study .toml file)")
+    return study
+
+
+def check_scale(scale: str) -> str:
+    if scale not in SCALES:
+        raise JcountError(f"unknown scale {scale!r}; known: {', '.join(SCALES)}")
+    return scale
+
+
+def _quick(where: str, quick: dict, known: set[str]) -> dict:
+    unknown = sorted(set(quick) - known)
+    if unknown:
+        raise JcountError(f"{where} [quick]: unknown field(s) {unknown}; known: "
+                          f"{', '.join(sorted(known))}")
+    return quick
+
+
+def pretraining_config(scale: str = "paper", **overrides) -> Config:
+    """The two pre-training sessions alone (shared by every study)."""
+    scale = check_scale(scale)
+    data = _packaged("pretraining.toml")
+    stages = [dict(s) for s in data["pretraining"]]
+    quick = _quick("pretraining.toml", data.get("quick", {}),
+                   {s["name"] for s in stages} | {"test_batches"})
+    test_batches = 50
+    if scale == "quick":
+        for s in stages:
+            s["iterations"] = quick.get(s["name"], s["iterations"])
+        test_batches = quick.get("test_batches", test_batches)
+    cfg = from_dict({"pretraining": stages, "scale": scale, "test_batches": test_batches})
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
+def study_file(study) -> tuple[str, dict]:
+    """(where, contents) of study ``study``: 1, 2, 3 or the path of a study file."""
+    if isinstance(study, (str, Path)) and str(study).endswith(".toml"):
+        path = Path(study)
+        return str(path), _read(path, f"study file {path}")
+    n = check_study(study)
+    return f"study{n}.toml", _packaged(f"study{n}.toml")
+
+
+def study_config(study, scale: str = "paper", **overrides) -> Config:
+    """Pre-training followed by the main training of ``study`` (1, 2, 3 or a study file)."""
+    where, data = study_file(study)
+    unknown = sorted(set(data) - _STUDY_KEYS)
+    if unknown:
+        raise JcountError(f"{where}: unknown field(s) {unknown}")
+    if "study" not in data:
+        raise JcountError(f"{where}: needs `study = 1, 2 or 3` (which analyses apply)")
+    number = check_study(data["study"])
+    if not isinstance(data.get("main"), dict):
+        raise JcountError(f"{where}: needs a [main] table (the main training stage)")
+    main = dict(data["main"])
+    main.setdefault("name", "main")
+    quick = _quick(where, data.get("quick", {}), {"main", "lengths"})
+    if check_scale(scale) == "quick":
+        main["iterations"] = quick.get("main", main.get("iterations"))
+        if "lengths" in main:
+            main["lengths"] = quick.get("lengths", main["lengths"])
+    d = pretraining_config(scale).to_dict()
+    d.update({k: v for k, v in data.items()
+              if k not in ("study", "description", "main", "quick", "network")})
+    d["network"].update(data.get("network", {}))
+    d.update(study=number, main=main)
+    cfg = from_dict(d)
+    return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
+def description(study) -> str:
+    return study_file(study)[1].get("description", "")
+
+
+__all__ = ["STUDIES", "CHILDREN", "CHILDREN_MEAN", "Config", "NetworkConfig", "StageConfig",
+           "check_scale", "check_study", "pretraining_config", "study_config",
+           "description"]
