@@ -1,0 +1,401 @@
+"""``jcount report DIR``: a study run's figures and ``report.md`` (SPEC section 8), from the
+files the run wrote. Every statistic with its degrees of freedom and p, the paper's value
+beside ours, and which of the paper's findings hold."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jcount import analysis, studies
+from jcount.analysis import LABELS, Run
+from jcount.io import atomic_path
+from jcount.skills import COUNTING, SKILLS
+
+SHORT = {"count_point": "pointing", "count_nopoint": "no pointing", "puppet": "puppet"}
+COLORS = {"count_point": "tab:blue", "count_nopoint": "tab:orange", "puppet": "tab:green"}
+PAIRS = ("count_point-count_nopoint", "count_point-puppet", "count_nopoint-puppet")
+
+# What the paper reports (its text; the figures are not in the source we have).
+PAPER = {
+    1: {"figure": "Fig. 9", "length": 2000,
+        "anova": "F(2, 87) = 8.57, p = 0.004",
+        "tukey": {"count_point-count_nopoint": "p = 0.032", "count_point-puppet": "p < 0.001",
+                  "count_nopoint-puppet": "p = 0.282"},
+        "finding": "pointing best, puppet worst (counting with pointing > without > puppet)"},
+    2: {"figure": "Fig. 10", "length": 2000,
+        "anova": "F(2, 87) = 10.82, p < 0.001",
+        "tukey": {"count_point-count_nopoint": "p < 0.001", "count_point-puppet": "p = 0.964",
+                  "count_nopoint-puppet": "p < 0.001"},
+        "finding": "puppet ~ pointing > no pointing"},
+    3: {"figure": "Figs. 11-14", "length": 1050,
+        "anova": "F(2, 87) = 30.13, p < 0.001",
+        "tukey": {"count_point-count_nopoint": "p < 0.001", "count_point-puppet": "p = 0.004",
+                  "count_nopoint-puppet": "p < 0.001"},
+        "children": {"count_point": "t(48) = 0.13, p = 0.896",
+                     "count_nopoint": "t(48) = 1.19, p = 0.240",
+                     "puppet": "t(48) = 0.76, p = 0.450"},
+        "distance": {"count_point": "t(58) = 0.81, p = 0.420 (close better, n.s.)",
+                     "puppet": "t(58) = 1.02, p = 0.311 (close better, n.s.)"},
+        "set_size": {"count_point": "t(58) = 6.39, p < 0.001", "count_nopoint":
+                     "t(58) = 11.55, p < 0.001", "puppet": "t(58) = 6.02, p < 0.001"},
+        "mean_counting": {"2000": 0.93, "1050": 0.721},
+        "finding": "at the chosen L: pointing > puppet > no pointing, and no condition "
+                   "different from the children"},
+}
+
+
+def _fmt_p(p) -> str:
+    if p is None or not np.isfinite(p):
+        return "p = n/a"
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
+
+
+def _fmt_t(t: dict) -> str:
+    if t["t"] is None or not np.isfinite(t["t"]):
+        return f"t({t['df']}) = n/a"
+    return f"t({t['df']}) = {t['t']:.2f}, {_fmt_p(t['p'])}"
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f} %"
+
+
+# ---------------------------------------------------------------------------------------
+# Findings: the paper's orderings, tested on our numbers
+
+def _significant(at: dict, pair: str) -> bool:
+    p = at["tukey"][pair]
+    return p is not None and np.isfinite(p) and p < 0.05
+
+
+def _mean(at: dict, skill: str) -> float:
+    return at["final"][skill]["mean"]
+
+
+def _greater(at: dict, a: str, b: str) -> bool:
+    """a > b: higher mean and Tukey p < 0.05."""
+    pair = f"{a}-{b}" if f"{a}-{b}" in at["tukey"] else f"{b}-{a}"
+    return _mean(at, a) > _mean(at, b) and _significant(at, pair)
+
+
+def findings(study: int, at: dict) -> list[tuple[str, bool, str]]:
+    """(the paper's finding, holds here, our numbers) for a study's statistics ``at``."""
+    m = {s: _mean(at, s) for s in COUNTING}
+    nums = ", ".join(f"{SHORT[s]} {_pct(m[s])}" for s in COUNTING)
+    tk = at["tukey"]
+    tukeys = "; ".join(f"{SHORT[a]} vs {SHORT[b]} {_fmt_p(tk[f'{a}-{b}'])}"
+                       for a, b in (p.split("-") for p in PAIRS))
+    out = []
+    if study == 1:
+        out.append(("counting with pointing is best", m["count_point"] == max(m.values())
+                    and _greater(at, "count_point", "count_nopoint")
+                    and _greater(at, "count_point", "puppet"), f"{nums}; {tukeys}"))
+        out.append(("the puppet condition is worst", m["puppet"] == min(m.values()), nums))
+    elif study == 2:
+        same = not _significant(at, "count_point-puppet")
+        out.append(("puppet ~ pointing (no significant difference)", same,
+                    f"{nums}; pointing vs puppet {_fmt_p(tk['count_point-puppet'])}"))
+        out.append(("both above no pointing", _greater(at, "count_point", "count_nopoint")
+                    and _greater(at, "puppet", "count_nopoint"), f"{nums}; {tukeys}"))
+    elif study == 3:
+        out.append(("pointing > puppet > no pointing",
+                    _greater(at, "count_point", "puppet")
+                    and _greater(at, "puppet", "count_nopoint"), f"{nums}; {tukeys}"))
+        ch = at["children"]
+        same = all(ch[s]["p"] is not None and ch[s]["p"] >= 0.05 for s in COUNTING)
+        out.append(("no condition differs from the children", same,
+                    "; ".join(f"{SHORT[s]} {_fmt_t(ch[s])}" for s in COUNTING)))
+    d = at["distance"]
+    out.append(("close rows counted at least as well as far rows (difference n.s.)",
+                all(d[s]["close"] >= d[s]["far"] and (d[s]["p"] is None or d[s]["p"] >= 0.05)
+                    for s in ("count_point", "puppet")),
+                "; ".join(f"{SHORT[s]} close {_pct(d[s]['close'])} far {_pct(d[s]['far'])} "
+                          f"{_fmt_t(d[s])}" for s in ("count_point", "puppet"))))
+    z = at["set_size"]
+    out.append(("small sets (1-5) counted better than large (6-10), p < 0.001",
+                all(z[s]["small"] > z[s]["large"] and z[s]["p"] is not None
+                    and z[s]["p"] < 0.001 for s in COUNTING),
+                "; ".join(f"{SHORT[s]} {_pct(z[s]['small'])} vs {_pct(z[s]['large'])} "
+                          f"{_fmt_t(z[s])}" for s in COUNTING)))
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# Figures
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _band(ax, its, values, label, color, **kw):
+    """Mean and 95 % CI band over seeds of ``values`` [seeds, points] (NaN skipped)."""
+    ok = ~np.isnan(values).any(0)
+    m, h = analysis.mean_ci(values[:, ok])
+    if ok.sum() == 1:                  # evaluated at one point only (close/far at the end)
+        ax.errorbar(its[ok], m, yerr=h, color=color, marker="o" if "ls" not in kw else "s",
+                    capsize=4, ls="none", label=label)
+        return
+    ax.plot(its[ok], m, label=label, color=color, **kw)
+    ax.fill_between(its[ok], m - h, m + h, color=color, alpha=0.2, lw=0)
+
+
+def _curves(run: Run, length: int, metric: str, test_set: str = "all", ax=None, title=""):
+    its, acc = run.curve(length, test_set, metric)
+    for s in COUNTING:
+        _band(ax, its, acc[:, :, SKILLS.index(s)], LABELS[s], COLORS[s])
+    ax.set(xlabel="iteration", ylabel=f"{metric.replace('_', ' ')} accuracy", ylim=(0, 1.02),
+           title=title)
+    ax.grid(alpha=0.3)
+
+
+def _bars(ax, values: dict[str, np.ndarray], title: str, extra: dict | None = None):
+    names = list(values)
+    ms, hs = zip(*(analysis.mean_ci(values[k]) for k in names))
+    x = np.arange(len(names))
+    width = 0.4 if extra else 0.7
+    ax.bar(x - (width / 2 if extra else 0), ms, width, yerr=hs, capsize=4,
+           color=[COLORS.get(k, "grey") for k in names], label="model")
+    if extra:
+        ax.bar(x + width / 2, [extra[k][0] for k in names], width,
+               yerr=[extra[k][1] for k in names], capsize=4, color="lightgrey",
+               edgecolor="black", label="children")
+        ax.legend()
+    ax.set_xticks(x, [SHORT.get(k, k).replace(" ", "\n") for k in names], fontsize=8)
+    ax.set(ylim=(0, 1.05), ylabel="number accuracy", title=title)
+
+
+def figures(run: Run, st: dict, out: Path) -> list[str]:
+    """Write the study's figures to ``out``; returns their file names."""
+    plt = _plt()
+    out.mkdir(parents=True, exist_ok=True)
+    names = []
+
+    def save(fig, name):
+        path = out / name
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110, bbox_inches="tight", format="png")
+        plt.close(fig)
+        names.append(name)
+
+    for L in st["lengths"]:
+        at = st["by_length"][str(L)]
+        fig, axes = plt.subplots(1, 4, figsize=(17, 3.8),
+                                 gridspec_kw={"width_ratios": [2.2, 1, 1, 2.2]})
+        _curves(run, L, "number", ax=axes[0], title="(a) number accuracy")
+        axes[0].legend(fontsize=8)
+        mid = at["middle_iteration"]
+        _bars(axes[1], analysis._by_skill(run.accuracy(L, mid)), f"(b) at {mid}")
+        _bars(axes[2], analysis._by_skill(run.accuracy(L)), f"(c) at {L}")
+        _curves(run, L, "gesture", ax=axes[3], title="(d) gesture accuracy")
+        fig.suptitle(f"Study {run.config.study}, L = {L}, {st['seeds']} seeds "
+                     f"(mean, 95 % CI)")
+        save(fig, f"accuracy_L{L}.png")
+
+    L = st["chosen_length"]
+    at = st["by_length"][str(L)]
+    groups = analysis._by_skill(run.accuracy(L))
+    kids = {s: (p, 1.96 * analysis.children_sd(p) / np.sqrt(studies.CHILDREN_N))
+            for s, p in studies.CHILDREN.items()}
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    _bars(ax, groups, f"model (L = {L}) vs children (Alibali & DiRusso 1999)", kids)
+    save(fig, "children.png")
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
+    its, close = run.curve(L, "close")
+    _, far = run.curve(L, "far")
+    for s in ("count_point", "puppet"):
+        i = SKILLS.index(s)
+        _band(axes[0], its, close[:, :, i], f"{SHORT[s]}, close", COLORS[s])
+        _band(axes[0], its, far[:, :, i], f"{SHORT[s]}, far", COLORS[s], ls="--")
+    axes[0].set(xlabel="iteration", ylabel="number accuracy", ylim=(0, 1.02),
+                title="(a) close (2 lowest rows) vs far (2 highest)")
+    axes[0].legend(fontsize=8)
+    for ax, s, tag in ((axes[1], "count_point", "(b)"), (axes[2], "puppet", "(c)")):
+        i = SKILLS.index(s)
+        vals = {"close": run.accuracy(L, test_set="close")[:, i],
+                "far": run.accuracy(L, test_set="far")[:, i]}
+        _bars(ax, vals, f"{tag} {SHORT[s]} at {L}")
+    save(fig, "distance.png")
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
+    point = run.point_of(L)
+    acc = run.main["accuracy"][run.runs_of(L), point, 0, :, :, 0]      # [S, 6, 10]
+    for s in COUNTING:
+        m, h = analysis.mean_ci(acc[:, SKILLS.index(s)])
+        axes[0].errorbar(np.arange(1, 11), m, yerr=h, marker="o", capsize=3,
+                         label=LABELS[s], color=COLORS[s])
+    axes[0].set(xlabel="numerosity", ylabel="number accuracy", ylim=(0, 1.05),
+                title=f"(a) by set size, at {L}")
+    axes[0].legend(fontsize=8)
+    width = 0.4
+    for j, (part, sl) in enumerate((("small (1-5)", analysis.SMALL),
+                                    ("large (6-10)", analysis.LARGE))):
+        vals = acc[:, :, sl].mean(-1)
+        ms, hs = zip(*(analysis.mean_ci(vals[:, SKILLS.index(s)]) for s in COUNTING))
+        axes[1].bar(np.arange(3) + (j - 0.5) * width, ms, width, yerr=hs, capsize=4,
+                    label=part, color=["lightsteelblue", "steelblue"][j])
+    axes[1].set_xticks(np.arange(3), [SHORT[s] for s in COUNTING])
+    axes[1].set(ylim=(0, 1.05), ylabel="number accuracy", title="(b) small vs large sets")
+    axes[1].legend()
+    save(fig, "set_size.png")
+
+    fig, axes = plt.subplots(1, len(run.config.pretraining), figsize=(12, 3.5))
+    for ax, stage in zip(np.atleast_1d(axes), run.config.pretraining):
+        m = run.metrics[stage.name]
+        its = m["iterations"]
+        for skill, metric, color in (("do_nothing", 2, "grey"), ("pointing", 2, "tab:blue"),
+                                     ("recitation", 0, "tab:red")):
+            if skill in stage.skills:
+                vals = m["accuracy"][:, :, 0, SKILLS.index(skill), :, metric].mean(-1)
+                what = "gesture" if metric == 2 else "number"
+                _band(ax, its, vals, f"{skill} ({what})", color)
+        ax.set(xlabel="iteration", ylabel="accuracy", ylim=(0, 1.02), title=stage.name)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    save(fig, "pretraining.png")
+
+    main = run.config.main
+    if main.schedule is not None:
+        fig, ax = plt.subplots(figsize=(5.5, 3.5))
+        s = np.linspace(0, 1, 101)
+        p = (1 - s)[:, None] * np.asarray(main.schedule[0]) + s[:, None] * np.asarray(
+            main.schedule[1])
+        for k, skill in enumerate(COUNTING):
+            ax.plot(s, p[:, k], label=LABELS[skill], color=COLORS[skill])
+        ax.set(xlabel="training progress s (iteration / (L - 1))", ylabel="probability",
+               ylim=(0, 1), title="Study 3 schedule (paper Fig. 8)")
+        ax.legend(fontsize=8)
+        save(fig, "schedule.png")
+    if len(st["lengths"]) > 1:
+        fig, ax = plt.subplots(figsize=(5.5, 3.5))
+        Ls = st["lengths"]
+        ax.plot(Ls, [st["mean_counting_by_length"][str(x)] for x in Ls], "o-",
+                label="model: mean of skills 4-6")
+        ax.axhline(studies.CHILDREN_MEAN, color="black", ls=":", label="children: 70 %")
+        ax.set(xlabel="training length L", ylabel="mean number accuracy", ylim=(0, 1),
+               title=f"length search: chosen L = {L}")
+        ax.legend(fontsize=8)
+        save(fig, "length_search.png")
+    return names
+
+
+# ---------------------------------------------------------------------------------------
+# report.md
+
+def _table(header, rows) -> list[str]:
+    return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
+def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
+    L = at["length"]
+    lines = [f"### Final accuracy at L = {L} (mean over seeds, 95 % CI)", ""]
+    rows = [[LABELS[s], f"{_pct(at['middle'][s]['mean'])} ± {_pct(at['middle'][s]['ci95'])}",
+             f"{_pct(at['final'][s]['mean'])} ± {_pct(at['final'][s]['ci95'])}",
+             _pct(at["final_gesture"][s]["mean"])] for s in COUNTING]
+    rows += [[f"{s} (skill {SKILLS.index(s) + 1})", "",
+              _pct(at["final"][s]["mean"]), _pct(at["final_gesture"][s]["mean"])]
+             for s in ("do_nothing", "pointing", "recitation")]
+    lines += _table(["condition", f"number at {at['middle_iteration']}",
+                     f"number at {L}", f"gesture at {L}"], rows)
+    a = at["anova"]
+    fmt_f = "n/a" if a["F"] is None or not np.isfinite(a["F"]) else f"{a['F']:.2f}"
+    lines += ["", "### Statistics", ""]
+    rows = [["one-way ANOVA over skills 4-6",
+             f"F({a['df'][0]}, {a['df'][1]}) = {fmt_f}, {_fmt_p(a['p'])}",
+             paper.get("anova", "") if L == paper.get("length") else ""]]
+    for pair in PAIRS:
+        x, y = pair.split("-")
+        rows.append([f"Tukey HSD: {SHORT[x]} vs {SHORT[y]}", _fmt_p(at["tukey"][pair]),
+                     paper.get("tukey", {}).get(pair, "") if L == paper.get("length") else ""])
+    for s in COUNTING:
+        c = at["children"][s]
+        rows.append([f"vs children, {SHORT[s]} (model {_pct(c['model'])}, children "
+                     f"{_pct(c['children'])})", _fmt_t(c),
+                     paper.get("children", {}).get(s, "") if L == paper.get("length") else ""])
+    for s in COUNTING:
+        d = at["distance"][s]
+        rows.append([f"close vs far rows, {SHORT[s]} ({_pct(d['close'])} vs {_pct(d['far'])})",
+                     _fmt_t(d), paper.get("distance", {}).get(s, "")
+                     if L == paper.get("length") else ""])
+    for s in COUNTING:
+        z = at["set_size"][s]
+        rows.append([f"small vs large sets, {SHORT[s]} ({_pct(z['small'])} vs "
+                     f"{_pct(z['large'])})", _fmt_t(z), paper.get("set_size", {}).get(s, "")
+                     if L == paper.get("length") else ""])
+    lines += _table(["test", "ours", "paper"], rows)
+    return lines
+
+
+def report_text(run: Run, st: dict, figs: list[str]) -> str:
+    cfg = run.config
+    study = cfg.study
+    paper = PAPER.get(study, {})
+    L = st["chosen_length"]
+    at = st["by_length"][str(L)]
+    pre = {s.name: run.metrics[s.name]["accuracy"][:, -1, 0] for s in cfg.pretraining}
+    lines = [f"# Study {study} report: {run.path.name}", "",
+             f"{studies.description(study)}. {st['seeds']} seeds, scale `{cfg.scale}`, "
+             f"main training {cfg.main.iterations} iterations"
+             + (f" (lengths {st['lengths']})" if len(st["lengths"]) > 1 else "") + ".",
+             f"Rerun: `jcount study {study} --seeds {st['seeds']} --scale {cfg.scale}`; "
+             f"this report: `jcount report {run.path}`. Accuracy: number accuracy (all 15 "
+             f"words right) on the standard test set, per seed the mean over numerosities "
+             f"1-10; tests over seeds (scipy.stats).", ""]
+    lines += ["## The paper's findings, here", ""]
+    rows = [[f, "holds" if ok else "**does not hold**", nums]
+            for f, ok, nums in findings(study, at)]
+    lines += _table([f"paper ({paper.get('figure', '')})", f"ours at L = {L}", "numbers"], rows)
+    lines += ["", "## Pre-training (paper Fig. 7: all three skills almost perfect)", ""]
+    rows = []
+    for s in cfg.pretraining:
+        acc = pre[s.name]
+        rows.append([s.name, _pct(acc[:, SKILLS.index("do_nothing"), :, 2].mean()),
+                     _pct(acc[:, SKILLS.index("pointing"), :, 2].mean()),
+                     _pct(acc[:, SKILLS.index("recitation"), :, 0].mean())
+                     if s.train_number else "(not trained)"])
+    lines += _table(["after", "do-nothing gesture", "pointing gesture", "recitation number"],
+                    rows)
+    if len(st["lengths"]) > 1:
+        lines += ["", "## Length search (paper: L = 2000 gave 93 %, L = 1050 gave 72.1 %)",
+                  ""]
+        rows = [[x, _pct(st["mean_counting_by_length"][str(x)]),
+                 _pct(paper.get("mean_counting", {}).get(str(x), np.nan))
+                 if str(x) in paper.get("mean_counting", {}) else "",
+                 "**chosen**" if x == L else ""] for x in st["lengths"]]
+        lines += _table(["L", "mean of skills 4-6", "paper", ""], rows)
+        lines += ["", f"The chosen L is the one closest to the children's "
+                      f"{_pct(studies.CHILDREN_MEAN)}."]
+    lines += [""] + _section(run, study, at, paper)
+    for x in st["lengths"]:
+        if x != L:
+            lines += ["", f"## At L = {x}", ""] + _section(run, study, st["by_length"][str(x)],
+                                                           paper)
+    lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
+    lines += ["", "Children: Alibali & DiRusso (1999), n = 20, small sets; their SDs are not "
+                  "published, so we take SD = sqrt(p (1 - p) / 2) (2 trials per child; SPEC "
+                  "section 8). t-tests are Student's (equal variances), two-sided."]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(run_dir: str | Path) -> Path:
+    """Figures, ``report.md`` and the statistics in ``summary.json`` of a study run."""
+    run = analysis.load_run(run_dir)
+    st = analysis.study_statistics(run)
+    from jcount.run import _json_safe
+    figs = figures(run, st, run.path / "figures")
+    path = run.path / "report.md"
+    with atomic_path(run.path / "statistics.json") as tmp:
+        tmp.write_text(json.dumps(_json_safe(st), indent=1) + "\n")
+    if run.summary:
+        summary = dict(run.summary, statistics=_json_safe(analysis.headline(st)))
+        with atomic_path(run.path / "summary.json") as tmp:
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    with atomic_path(path) as tmp:
+        tmp.write_text(report_text(run, st, figs))
+    return path

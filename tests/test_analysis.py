@@ -1,0 +1,105 @@
+"""The statistics on cases with known answers, the length choice, and the report."""
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from jcount import JcountError, analysis, studies
+from jcount.skills import SKILLS
+
+# Three groups with means 2, 5, 8 and unit within-group variance: SSB = 54 (df 2),
+# SSW = 6 (df 6), so F = 27 and, for F(2, d), p = (1 + 2F/d)^(-d/2) = 10^-3.
+GROUPS = {"a": [1.0, 2.0, 3.0], "b": [4.0, 5.0, 6.0], "c": [7.0, 8.0, 9.0]}
+
+
+def test_one_way_anova_textbook_case():
+    res = analysis.anova(GROUPS)
+    assert res["df"] == [2, 6]
+    assert res["F"] == pytest.approx(27.0)
+    assert res["p"] == pytest.approx(1e-3, rel=1e-6)
+
+
+def test_tukey_hsd_from_the_studentized_range():
+    # MSW = 1, n = 3: q = |mean difference| / sqrt(MSW / n); p = P(Q(3, 6) > q)
+    res = analysis.tukey(GROUPS)
+    for pair, diff in (("a-b", 3), ("a-c", 6), ("b-c", 3)):
+        q = diff / math.sqrt(1 / 3)
+        assert res[pair] == pytest.approx(stats.studentized_range.sf(q, 3, 6), rel=1e-3)
+    assert res["a-b"] == pytest.approx(res["b-c"]) and res["a-c"] < res["a-b"] < 0.05
+
+
+def test_t_test_from_mean_sd_n():
+    # means 10 and 8, SD 2 each, n = 10 each: pooled SD 2, t = 2 / (2 sqrt(0.2)) = sqrt 5
+    res = analysis.t_test_from_stats(10, 2, 10, 8, 2, 10)
+    assert res["df"] == 18 and res["t"] == pytest.approx(math.sqrt(5))
+    assert res["p"] == pytest.approx(0.0382, abs=2e-4)          # two-sided, from tables
+    same = analysis.t_test([1.0, 2, 3, 4], [1.0, 2, 3, 4])
+    assert same["t"] == 0 and same["p"] == 1 and same["df"] == 6
+
+
+def test_children_comparison():
+    assert analysis.children_sd(0.5) == pytest.approx(math.sqrt(0.125))
+    model = {s: np.full(30, p) + np.linspace(-0.1, 0.1, 30)
+             for s, p in studies.CHILDREN.items()}
+    res = analysis.vs_children(model)
+    for s, p in studies.CHILDREN.items():
+        assert res[s]["df"] == 48 and res[s]["children"] == p
+        assert abs(res[s]["t"]) < 1e-9 and res[s]["p"] == pytest.approx(1.0)
+    assert studies.CHILDREN_MEAN == pytest.approx(0.70)
+
+
+def test_mean_ci():
+    m, h = analysis.mean_ci([1.0, 2.0, 3.0])
+    assert m == 2 and h == pytest.approx(4.3027 / math.sqrt(3), rel=1e-4)
+    m, h = analysis.mean_ci([[0.5, 1.0]], axis=0)
+    assert m.tolist() == [0.5, 1.0] and h.tolist() == [0, 0]
+
+
+def _fake_run(lengths=(1000, 2000), seeds=4) -> analysis.Run:
+    """A length search whose counting accuracy at L is L / 2500 for every seed and skill
+    on small sets and L / 5000 on large sets."""
+    cfg = studies.study_config(3, "paper")
+    its = np.arange(0, 2001, 50)
+    runs = len(lengths) * seeds
+    acc = np.full((runs, len(its), 3, 6, 10, 3), np.nan, np.float32)
+    lens = np.tile(lengths, seeds)
+    rng = np.random.default_rng(0)
+    for r, L in enumerate(lens):
+        upto = its <= L
+        acc[r, upto] = rng.uniform(0, 1, acc[r, upto].shape)
+        end = its.tolist().index(L)
+        acc[r, end, :, 3:, :5, 0] = L / 2500 + 0.01 * rng.standard_normal((3, 3, 5))
+        acc[r, end, :, 3:, 5:, 0] = L / 5000 + 0.01 * rng.standard_normal((3, 3, 5))
+    main = {"iterations": its, "accuracy": acc, "lengths": lens}
+    pre = {s.name: {"iterations": np.arange(0, s.iterations + 1, 50),
+                    "accuracy": np.zeros((seeds, s.iterations // 50 + 1, 3, 6, 10, 3))}
+           for s in cfg.pretraining}
+    return analysis.Run(Path("fake"), cfg, list(range(seeds)), {**pre, "main": main}, {})
+
+
+def test_length_choice_and_set_sizes():
+    run = _fake_run()
+    # means of skills 4-6 at the end: 0.75 x L / 2500 = 0.3 (L = 1000) and 0.6 (L = 2000)
+    assert analysis.mean_counting(run, 1000) == pytest.approx(0.3, abs=0.01)
+    assert analysis.choose_length(run) == 2000                   # 0.6 is closer to 0.7
+    st = analysis.study_statistics(run)
+    assert st["chosen_length"] == 2000 and st["lengths"] == [1000, 2000] and st["seeds"] == 4
+    at = st["by_length"]["1000"]
+    assert at["set_size"]["puppet"]["small"] == pytest.approx(0.4, abs=0.02)
+    assert at["set_size"]["puppet"]["large"] == pytest.approx(0.2, abs=0.02)
+    assert at["set_size"]["puppet"]["t"] > 10 and at["set_size"]["puppet"]["df"] == 6
+    assert at["middle_iteration"] == 500 and at["anova"]["df"] == [2, 9]
+    # the runs of L = 1000 are never read past their end (NaN there)
+    with pytest.raises(JcountError, match="no 'all' test set evaluated at iteration 1500"):
+        run.accuracy(1000, 1500)
+    assert SKILLS[3:] == ("count_point", "count_nopoint", "puppet")
+
+
+def test_report_on_a_folder_without_a_run(tmp_path):
+    from jcount import report
+    with pytest.raises(JcountError, match="holds no run: config.toml is missing"):
+        report.write_report(tmp_path)
+    with pytest.raises(JcountError, match="is not a folder"):
+        report.write_report(tmp_path / "missing")
