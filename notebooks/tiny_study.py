@@ -1,0 +1,37 @@
+# %% [markdown]
+# # A tiny study from scratch
+#
+# A Study 2 with a small network and short stages, 2 seeds as one jitted program, in a
+# temporary folder (and a temporary cache for the pre-trained networks): pre-training,
+# main training, metrics, statistics and the report. The real thing is
+# `jcount study 2 --seeds 30 --scale paper`.
+
+# %%
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+
+work = Path(tempfile.mkdtemp())
+os.environ["JCOUNT_CACHE"] = str(work / "cache")
+
+from jcount import report, run, studies
+from jcount.config import NetworkConfig
+
+cfg = studies.study_config(2, "quick", eval_every=5, train_batches=10, test_batches=2,
+                           network=NetworkConfig(filters=3, hidden3=16, hidden4=16))
+short = lambda stage: dataclasses.replace(stage, iterations=10)
+cfg = dataclasses.replace(cfg, pretraining=tuple(map(short, cfg.pretraining)),
+                          main=short(cfg.main))
+print(cfg.main)
+
+# %%
+summary = run.run_study(cfg, seeds=[0, 1], out=work / "tiny", progress=False)
+print(json.dumps({k: summary[k] for k in ("count_point", "count_nopoint", "puppet")}))
+print("ANOVA:", summary["statistics"]["anova"])
+
+# %%
+path = report.write_report(work / "tiny")
+print(path.read_text()[:1500])
+assert (work / "tiny" / "figures" / "children.png").exists()
