@@ -4,44 +4,45 @@
 # Study 1: the main training adds counting with pointing (skills 1-4); the model is tested on counting with pointing, without pointing and with a pointing puppet (paper Fig. 9).
 #
 # This notebook reads only `results/study1/` (written by
-# `jcount study 1 --seeds 30 --scale paper`), recomputes the statistics and redraws the
-# figures. `jcount report results/study1` writes the same into `report.md`.
+# `jcount study 1 --seeds 30 --scale paper`), recomputes the statistics (the report
+# below is made afresh from the metrics) and redraws the figures.
 
 # %%
+import tempfile
 from pathlib import Path
 
 from IPython.display import Image, Markdown, display
 
 from jcount import analysis, report
 
-RUN = Path("../results/study1")
-if not (RUN / "metrics.npz").exists():
-    RUN = Path("results/study1")            # run from the repository root
-have = (RUN / "metrics.npz").exists()
-print(RUN, "has a run" if have else "holds no run yet: run the command above")
-
-# %% [markdown]
-# ## The statistics, recomputed
-
-# %%
+RUN = next((p for p in (Path("../results/study1"), Path("results/study1"))
+            if (p / "metrics.npz").exists()), None)
+have = RUN is not None
+print(RUN if have else "results/study1 holds no run yet: run the command above")
 if have:
     run = analysis.load_run(RUN)
     st = analysis.study_statistics(run)
     L = st["chosen_length"]
     at = st["by_length"][str(L)]
-    print(f"{st['seeds']} seeds; lengths {st['lengths']}; analysed at L = {L}")
-    print("ANOVA over skills 4-6:", at["anova"])
-    print("Tukey HSD p:", {k: round(v, 4) for k, v in at["tukey"].items()})
-    for finding, holds, numbers in report.findings(run.config.study, at):
-        print(f"- {finding}: {'holds' if holds else 'does NOT hold'} ({numbers})")
+    display(Markdown(report.report_text(run, st, figs=[])))
+
+# %% [markdown]
+# ## Per seed
+# Each seed's final accuracy with pointing against without: the seeds are not one cloud.
+
+# %%
+if have:
+    import matplotlib.pyplot as plt
+    fin = at["final"]
+    plt.scatter(fin["count_point"]["by_seed"], fin["count_nopoint"]["by_seed"])
+    plt.xlabel("counting with pointing"); plt.ylabel("counting without pointing")
+    plt.title(f"Study 1, each of {st['seeds']} seeds at L = {L}")
 
 # %% [markdown]
 # ## The figures, redrawn
 
 # %%
 if have:
-    import tempfile
     with tempfile.TemporaryDirectory() as tmp:
         for name in report.figures(run, st, Path(tmp)):
-            display(Markdown(f"**{name}**"))
             display(Image(filename=str(Path(tmp) / name)))
