@@ -82,3 +82,17 @@ def test_study_refuses_to_overwrite_or_resume_nothing(tmp_path, capsys):
     assert cli.main(["study", "1", "--out", str(tmp_path / "new"), "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err
     assert not (tmp_path / "new").exists()
+
+
+def test_study_file_and_report_errors_name_the_problem(tmp_path, capsys):
+    bad = tmp_path / "mine.toml"
+    bad.write_text('study = 2\n[main]\nskills = ["do_nothing", "juggling"]\niterations = 100\n'
+                   'eta_num = 0.001\neta_gest = 0.002\n')
+    assert cli.main(["study", str(bad), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert "unknown skill 'juggling'" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+    assert cli.main(["report", str(tmp_path)]) == 2
+    assert "holds no run: config.toml is missing" in capsys.readouterr().err
+    assert cli.default_out(3, "paper") == "results/study3"
+    assert cli.default_out(2, "quick") == "results/study2-quick"
+    assert cli.default_out("sweeps/mine.toml", "quick") == "results/mine-quick"
