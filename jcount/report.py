@@ -387,13 +387,13 @@ def write_report(run_dir: str | Path) -> Path:
     """Figures, ``report.md`` and the statistics in ``summary.json`` of a study run."""
     run = analysis.load_run(run_dir)
     st = analysis.study_statistics(run)
-    from jcount.run import _json_safe
+    from jcount.run import json_safe
     figs = figures(run, st, run.path / "figures")
     path = run.path / "report.md"
     with atomic_path(run.path / "statistics.json") as tmp:
-        tmp.write_text(json.dumps(_json_safe(st), indent=1) + "\n")
+        tmp.write_text(json.dumps(json_safe(st), indent=1) + "\n")
     if run.summary:
-        summary = dict(run.summary, statistics=_json_safe(analysis.headline(st)))
+        summary = dict(run.summary, statistics=json_safe(analysis.headline(st)))
         with atomic_path(run.path / "summary.json") as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
     with atomic_path(path) as tmp:

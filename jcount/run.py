@@ -639,11 +639,11 @@ def peak_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
 
 
-def _json_safe(x):
+def json_safe(x):
     if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x
@@ -679,4 +679,4 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
         summary["devices"] = len(jax.devices())
     if any(math.isnan(v) for v in summary["final_number_accuracy"].values()):
         raise AssertionError("a final metric is NaN")
-    return _json_safe(summary)
+    return json_safe(summary)
