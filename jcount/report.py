@@ -399,3 +399,24 @@ def write_report(run_dir: str | Path) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(report_text(run, st, figs))
     return path
+
+
+def committed_run(name: str) -> tuple[Run, dict] | None:
+    """For the notebooks: the run in ``results/<name>`` (looked for from the notebooks'
+    folder and from the repository root) and its statistics; None while it holds none."""
+    for base in (Path("../results"), Path("results")):
+        if (base / name / "metrics.npz").exists():
+            run = analysis.load_run(base / name)
+            return run, analysis.study_statistics(run)
+    print(f"results/{name} holds no run yet: run the study first")
+    return None
+
+
+def show_figures(run: Run, st: dict) -> None:
+    """For the notebooks: draw the study's figures inline."""
+    import tempfile
+
+    from IPython.display import Image, display
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in figures(run, st, Path(tmp)):
+            display(Image(filename=str(Path(tmp) / name)))

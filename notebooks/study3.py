@@ -8,20 +8,14 @@
 # below is made afresh from the metrics) and redraws the figures.
 
 # %%
-import tempfile
-from pathlib import Path
+from IPython.display import Markdown, display
 
-from IPython.display import Image, Markdown, display
+from jcount import report
 
-from jcount import analysis, report
-
-RUN = next((p for p in (Path("../results/study3"), Path("results/study3"))
-            if (p / "metrics.npz").exists()), None)
-have = RUN is not None
-print(RUN if have else "results/study3 holds no run yet: run the command above")
+found = report.committed_run("study3")
+have = found is not None
 if have:
-    run = analysis.load_run(RUN)
-    st = analysis.study_statistics(run)
+    run, st = found
     L = st["chosen_length"]
     at = st["by_length"][str(L)]
     display(Markdown(report.report_text(run, st, figs=[])))
@@ -40,6 +34,4 @@ if have:
 
 # %%
 if have:
-    with tempfile.TemporaryDirectory() as tmp:
-        for name in report.figures(run, st, Path(tmp)):
-            display(Image(filename=str(Path(tmp) / name)))
+    report.show_figures(run, st)
