@@ -394,6 +394,7 @@ def write_report(run_dir: str | Path) -> Path:
         tmp.write_text(json.dumps(json_safe(st), indent=1) + "\n")
     if run.summary:
         summary = dict(run.summary, statistics=json_safe(analysis.headline(st)))
+        summary.setdefault("length", st["chosen_length"])   # summaries written before it
         with atomic_path(run.path / "summary.json") as tmp:
             tmp.write_text(json.dumps(summary, indent=2) + "\n")
     with atomic_path(path) as tmp:
