@@ -16,7 +16,7 @@ from importlib import resources
 from pathlib import Path
 
 from jcount import JcountError
-from jcount.config import SCALES, Config, NetworkConfig, StageConfig, from_dict
+from jcount.config import SCALES, Config, from_dict
 
 STUDIES = (1, 2, 3)
 
@@ -123,7 +123,3 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
 def description(study) -> str:
     return study_file(study)[1].get("description", "")
 
-
-__all__ = ["STUDIES", "CHILDREN", "CHILDREN_MEAN", "Config", "NetworkConfig", "StageConfig",
-           "check_scale", "check_study", "pretraining_config", "study_config",
-           "description"]
