@@ -30,19 +30,20 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
     sched = jnp.zeros((2, 3), jnp.float32)
     lengths = jnp.full((n_seeds,), stage.iterations, jnp.int32)
+    knobs = run.config_knobs(cfg, n_seeds)
     t = time.perf_counter()
-    out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched, lengths)
+    out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched, lengths, knobs)
     jax.block_until_ready(out)
     first = time.perf_counter() - t
     # The first chunk's output params are sharded over the devices, so the second call
     # compiles once more (as in a run); time from the third.
     out = chunk(out[0], scene, train, jnp.int32(cfg.eval_every), etas, keys.schedule, sched,
-                lengths)
+                lengths, knobs)
     jax.block_until_ready(out)
     t = time.perf_counter()
     for r in range(repeats):
         out = chunk(out[0], scene, train, jnp.int32((r + 2) * cfg.eval_every), etas,
-                    keys.schedule, sched, lengths)
+                    keys.schedule, sched, lengths, knobs)
     jax.block_until_ready(out)
     return first, (time.perf_counter() - t) / repeats
 
@@ -54,10 +55,11 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     scene = render.make_scene()
     evaluate = run.make_evaluate(cfg)
     mask = jnp.ones((n_seeds,), bool)
-    jax.block_until_ready(evaluate(params, scene, tests, mask))
+    knobs = run.config_knobs(cfg, n_seeds)
+    jax.block_until_ready(evaluate(params, scene, tests, mask, knobs))
     t = time.perf_counter()
     for _ in range(repeats):
-        out = evaluate(params, scene, tests, mask)
+        out = evaluate(params, scene, tests, mask, knobs)
     jax.block_until_ready(out)
     return (time.perf_counter() - t) / repeats
 

@@ -69,11 +69,13 @@ def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
 
 
 def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,
-             *, train_number: bool = True, reduction: str = "sum", path: str = "local"):
+             *, train_number: bool = True, reduction: str = "sum", path: str = "local",
+             grad_mask: dict | None = None):
     """One SGD update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, losses).
 
     With ``train_number`` False (gesture pre-training) the Number output layer is not
-    touched at all, so it stays bitwise unchanged."""
+    touched at all, so it stays bitwise unchanged. ``grad_mask`` ({layer: {leaf: 0/1}},
+    ``network.width_mask``): a padded network's padding is not updated."""
     def objective(p):
         ls, _ = losses(p, net, scene, batch, reduction, path)
         return etas[0] * ls.number + etas[1] * ls.gesture, ls
@@ -84,5 +86,9 @@ def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas
         if not train_number and layer in NUMBER_LAYERS:
             new[layer] = leaves
         else:
-            new[layer] = jax.tree.map(lambda p, g: p - g, leaves, grads[layer])
+            g = grads[layer]
+            if grad_mask is not None and layer in grad_mask:
+                g = {k: v * grad_mask[layer][k] if k in grad_mask[layer] else v
+                     for k, v in g.items()}
+            new[layer] = jax.tree.map(lambda p, g: p - g, leaves, g)
     return new, ls

@@ -18,6 +18,7 @@ Three ways to get Hidden 3's input, equal up to rounding (``path``):
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import NamedTuple
 
@@ -25,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount.config import NetworkConfig
+from jcount.config import ACTIVATIONS, NetworkConfig
 from jcount.scene import postures, render
 from jcount.skills import MAX_WORD, Targets, nearest_posture
 
@@ -38,6 +39,37 @@ N_TRIGGERS = 2
 Params = dict  # {"conv", "hidden3", "hidden4", "number", "gesture"} -> {"w", ("u"), "b"}
 
 ACTIVATION_FNS = {"relu": jax.nn.relu, "tanh": jnp.tanh, "sigmoid": jax.nn.sigmoid}
+
+
+# A layer's activation is static (its name, in a study) or traced (in a sweep, where grid
+# points that differ only in activations share one program): an int32 index into
+# ``ACTIVATIONS``, the choice made by ``lax.switch``, which under ``lax.map`` runs only the
+# chosen branch.
+
+def by_activation(spec, make):
+    """``make(name)`` for a static activation ``spec``; for a traced index, a function
+    that runs ``make(name)`` of the indexed name."""
+    if isinstance(spec, str):
+        return make(spec)
+    branches = [make(name) for name in ACTIVATIONS]
+    return lambda *args: jax.lax.switch(spec, branches, *args)
+
+
+def activate(spec, z: jax.Array) -> jax.Array:
+    return by_activation(spec, lambda name: ACTIVATION_FNS[name])(z)
+
+
+def shape_only(net: NetworkConfig) -> NetworkConfig:
+    """``net`` with the default activations: what its parameters' shapes depend on."""
+    return dataclasses.replace(net, **{f.name: f.default for f in dataclasses.fields(net)
+                                       if f.name.endswith("_activation")})
+
+
+def with_activations(net: NetworkConfig, codes: jax.Array) -> NetworkConfig:
+    """``net`` whose three activations are the traced indices ``codes`` [3] (conv,
+    Hidden 3, Hidden 4). Only for use inside a trace."""
+    return dataclasses.replace(net, conv_activation=codes[0], hidden3_activation=codes[1],
+                               hidden4_activation=codes[2])
 
 
 def _glorot(key: jax.Array, shape: tuple[int, ...], fan_in: int, fan_out: int) -> jax.Array:
@@ -67,6 +99,74 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
         "gesture": {"w": _glorot(keys["gesture"], (net.hidden4, N_JOINTS), net.hidden4,
                                  N_JOINTS),
                     "b": z(N_JOINTS)},
+    }
+
+
+# Padded widths (sweeps): a network of Hidden 3 / Hidden 4 widths (h3, h4) held in the
+# arrays of a wider one, so that grid points of several widths share one program. The
+# extra units' weights in and out are zero and stay zero (their gradients are masked in
+# the update, ``learning.sgd_step``): an extra unit then adds exact zeros to every unit
+# it feeds, and the padded network computes the narrow one's function (equal up to the
+# order of a matmul's sums).
+
+def pad_params(params: Params, wide: NetworkConfig) -> Params:
+    """The narrow ``params`` placed into zero arrays of ``wide``'s shapes (no seed
+    axis). Hidden 4's input rows are [Hidden 3 units, triggers]; the triggers' rows move
+    to the end of the wide Hidden 3."""
+    h3, h4 = params["hidden3"]["b"].shape[0], params["hidden4"]["b"].shape[0]
+    H3, H4 = wide.hidden3, wide.hidden4
+    if h3 > H3 or h4 > H4:
+        raise ValueError(f"widths ({h3}, {h4}) exceed the padded ({H3}, {H4})")
+
+    def into(a, shape, at=None):
+        out = jnp.zeros(shape, a.dtype)
+        return out.at[tuple(slice(0, n) for n in a.shape)].set(a) if at is None else at(out)
+
+    w4 = params["hidden4"]["w"]
+    return {
+        "conv": params["conv"],
+        "hidden3": {"w": into(params["hidden3"]["w"], (wide.flat_size(), H3)),
+                    "b": into(params["hidden3"]["b"], (H3,))},
+        "hidden4": {"w": into(w4, (H3 + N_TRIGGERS, H4),
+                              lambda z: z.at[:h3, :h4].set(w4[:h3])
+                                         .at[H3:, :h4].set(w4[h3:])),
+                    "u": into(params["hidden4"]["u"], (H4, H4)),
+                    "b": into(params["hidden4"]["b"], (H4,))},
+        "number": {"w": into(params["number"]["w"], (H4, N_WORDS)),
+                   "b": params["number"]["b"]},
+        "gesture": {"w": into(params["gesture"]["w"], (H4, N_JOINTS)),
+                    "b": params["gesture"]["b"]},
+    }
+
+
+def unpad_params(params: Params, narrow: NetworkConfig) -> Params:
+    """The inverse of ``pad_params``."""
+    h3, h4 = narrow.hidden3, narrow.hidden4
+    w4 = params["hidden4"]["w"]
+    return {
+        "conv": params["conv"],
+        "hidden3": {"w": params["hidden3"]["w"][:, :h3], "b": params["hidden3"]["b"][:h3]},
+        "hidden4": {"w": jnp.concatenate([w4[:h3, :h4], w4[-N_TRIGGERS:, :h4]]),
+                    "u": params["hidden4"]["u"][:h4, :h4], "b": params["hidden4"]["b"][:h4]},
+        "number": {"w": params["number"]["w"][:h4], "b": params["number"]["b"]},
+        "gesture": {"w": params["gesture"]["w"][:h4], "b": params["gesture"]["b"]},
+    }
+
+
+def width_mask(wide: NetworkConfig, widths: jax.Array) -> dict:
+    """1 on the weights of a padded network that belong to the narrow one of ``widths``
+    = (h3, h4) (traced), 0 on the padding: {layer: {leaf: mask}} for the padded layers."""
+    H3, H4 = wide.hidden3, wide.hidden4
+    on3 = jnp.arange(H3) < widths[0]                                       # [H3]
+    on4 = jnp.arange(H4) < widths[1]                                       # [H4]
+    rows4 = jnp.concatenate([on3, jnp.ones((N_TRIGGERS,), bool)])         # [H3 + 2]
+    f = lambda m: m.astype(jnp.float32)
+    return {
+        "hidden3": {"w": f(jnp.broadcast_to(on3, (wide.flat_size(), H3))), "b": f(on3)},
+        "hidden4": {"w": f(rows4[:, None] & on4[None]), "u": f(on4[:, None] & on4[None]),
+                    "b": f(on4)},
+        "number": {"w": f(jnp.broadcast_to(on4[:, None], (H4, N_WORDS)))},
+        "gesture": {"w": f(jnp.broadcast_to(on4[:, None], (H4, N_JOINTS)))},
     }
 
 
@@ -100,9 +200,9 @@ class Outputs(NamedTuple):
 
 
 def _elman_step(params: Params, net: NetworkConfig, h4, pre3, trigger):
-    h3 = ACTIVATION_FNS[net.hidden3_activation](pre3)
+    h3 = activate(net.hidden3_activation, pre3)
     x = jnp.concatenate([h3, trigger], axis=-1)
-    h4 = ACTIVATION_FNS[net.hidden4_activation](
+    h4 = activate(net.hidden4_activation,
         x @ params["hidden4"]["w"] + h4 @ params["hidden4"]["u"] + params["hidden4"]["b"])
     logits = h4 @ params["number"]["w"] + params["number"]["b"]
     gesture = jax.nn.sigmoid(h4 @ params["gesture"]["w"] + params["gesture"]["b"])
@@ -133,11 +233,16 @@ def _overlaps(a, b) -> bool:
             and a[2] < b[3] and b[2] < a[3])
 
 
-@functools.cache
 def variant_boxes(net: NetworkConfig):
     """Static plan of the local path: the pooled-cell box that the trigger line changes,
     the box each hand changes, and the (line, hand) pairs whose boxes overlap, for which
     the correction is computed jointly over the union box (so the sum stays exact)."""
+    return _variant_boxes(net.kernel, net.pool)
+
+
+@functools.cache
+def _variant_boxes(kernel: int, pool: int):
+    net = NetworkConfig(kernel=kernel, pool=pool)     # only the geometry matters
     _, hands, line, _ = render._scene_numpy()
     line_box = _pool_box(line > 0, net)
     hand_boxes = tuple(_pool_box(h > 0, net) for h in hands)
@@ -155,7 +260,7 @@ def _pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     conv = jax.lax.conv_general_dilated(
         images[..., None], params["conv"]["w"], (1, 1), "VALID",
         dimension_numbers=("NHWC", "HWIO", "NHWC")) + params["conv"]["b"]
-    a = ACTIVATION_FNS[net.conv_activation](conv)
+    a = activate(net.conv_activation, conv)
     p = net.pool
     ph, pw = a.shape[1] // p, a.shape[2] // p
     # Max pooling as a reshape and a max: its gradient is far cheaper on XLA:CPU than
@@ -239,19 +344,24 @@ conv_pool.defvjp(_conv_pool_fwd, _conv_pool_bwd)
 
 def _fast_pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     """``_pooled`` by ``conv_pool`` (equal up to rounding)."""
-    if net.conv_activation not in MONOTONE:
+    if isinstance(net.conv_activation, str) and net.conv_activation not in MONOTONE:
         return _pooled(params, net, images)
     w = params["conv"]["w"][:, :, 0, :]
-    return conv_pool(w, params["conv"]["b"], images, net.kernel, net.pool,
-                     net.conv_activation)
+    return by_activation(net.conv_activation, lambda a: lambda w, b, x: conv_pool(
+        w, b, x, net.kernel, net.pool, a))(w, params["conv"]["b"], images)
+
+
+def _hand_windows(net: NetworkConfig):
+    return _hand_windows_of(net.kernel, net.pool)
 
 
 @functools.cache
-def _hand_windows(net: NetworkConfig):
+def _hand_windows_of(kernel: int, pool: int):
     """The hands with a box, and one window size (rows, columns of pooled cells) that holds
     every hand's box, each window placed over its box inside the grid: all hands are then
     corrected in one batched computation. Cells of a window outside its hand's box see
     no overlay, so their correction is exactly zero."""
+    net = NetworkConfig(kernel=kernel, pool=pool)
     _, hand_boxes, _ = variant_boxes(net)
     ph, pw = net.pooled_shape()
     hands = tuple(h for h, box in enumerate(hand_boxes) if box is not None)
@@ -466,14 +576,16 @@ def _fast_unroll(params, net, scene, balls, seqs, path):
     tg = seqs.targets
     n_layouts, h3 = balls.shape[0], net.hidden3
     table = encode_variants(params, net, scene, balls, path)
-    a3 = ACTIVATION_FNS[net.hidden3_activation](table.reshape(n_layouts * N_VARIANTS, h3))
+    a3 = activate(net.hidden3_activation, table.reshape(n_layouts * N_VARIANTS, h3))
     w4 = params["hidden4"]["w"]
     G = a3 @ w4[:h3]                                                       # [L*24, h4]
     c = tg.trigger @ w4[h3:] + params["hidden4"]["b"]                      # [B, h4]
     row0 = seqs.layout * N_VARIANTS + tg.visual.astype(jnp.int32) * N_HANDS
     g = params["gesture"]
-    hs, hand = closed_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures,
-                           row0, tg.own_hand, tg.puppet_hand.T, net.hidden4_activation)
+    loop = by_activation(net.hidden4_activation,
+                         lambda a: lambda *args: closed_loop(*args, a))
+    hs, hand = loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
+                    tg.own_hand, tg.puppet_hand.T)
     hs = jnp.swapaxes(hs, 0, 1)                                            # [B, 15, h4]
     logits = hs @ params["number"]["w"] + params["number"]["b"]
     gesture = jax.nn.sigmoid(hs @ g["w"] + g["b"])

@@ -14,6 +14,7 @@ that made it, and reused.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import math
@@ -62,23 +63,37 @@ def seed_keys(seeds) -> SeedKeys:
 
 def training_sets(cfg: Config, keys: SeedKeys) -> Layouts:
     """[S, train_batches, 10, 11]."""
-    fn = jax.jit(jax.vmap(lambda k: layouts.dataset(k, cfg.train_batches, "all")))
-    return fn(keys.train)
+    return _training_sets_fn(cfg.train_batches)(keys.train)
+
+
+@functools.lru_cache(maxsize=8)
+def _training_sets_fn(n: int):
+    return jax.jit(jax.vmap(lambda k: layouts.dataset(k, n, "all")))
 
 
 def test_sets(cfg: Config, keys: SeedKeys, stage_index: int) -> dict[str, Layouts]:
     """Fresh test sets of a stage (paper: "in each training session, we also produce a
     test set"): name -> [S, test_batches, 10, 11]."""
-    def one(k):
+    return _test_sets_fn(cfg.test_batches)(keys.test, jnp.uint32(stage_index))
+
+
+@functools.lru_cache(maxsize=8)
+def _test_sets_fn(n: int):
+    def one(k, stage_index):
         k = jax.random.fold_in(k, stage_index)
         ks = jax.random.split(k, len(TEST_SETS))
-        return {name: layouts.dataset(ks[i], cfg.test_batches, name)
-                for i, name in enumerate(TEST_SETS)}
-    return jax.jit(jax.vmap(one))(keys.test)
+        return {name: layouts.dataset(ks[i], n, name) for i, name in enumerate(TEST_SETS)}
+    return jax.jit(jax.vmap(one, (0, None)))
 
 
 def init_params(cfg: Config, keys: SeedKeys):
-    return jax.jit(jax.vmap(lambda k: network.init_params(k, cfg.network)))(keys.init)
+    return _init_fn(network.shape_only(cfg.network))(keys.init)
+
+
+@functools.lru_cache(maxsize=64)
+def _init_fn(net):
+    """One compiled initialisation per network shape (a sweep initialises many points)."""
+    return jax.jit(jax.vmap(lambda k: network.init_params(k, net)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -100,21 +115,70 @@ def draw_counting_skill(key, schedule, iteration, length):
     return counting[jax.random.choice(jax.random.fold_in(key, iteration), 3, p=p)]
 
 
-@functools.lru_cache(maxsize=32)
-def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
-               batch: int | None = None):
-    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all runs (a run is
-    a seed, or a seed and a length in a length search; ``batch``: how the run axis is
-    batched, see ``over_seeds``).
+class Knobs(NamedTuple):
+    """Per-run network settings that a sweep traces, so that grid points differing in
+    them share one program (leading run axis). A study passes its config's own."""
+    acts: jax.Array      # [R, 3] int32 activations (conv, Hidden 3, Hidden 4), indices
+                         # into config.ACTIVATIONS
+    widths: jax.Array    # [R, 2] int32 Hidden 3 and Hidden 4 widths inside padded arrays
 
-    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule, lengths)``
-    -> ``(params, losses [R, n, 2], skills [R, n, n_sub])``. A run past its own length
-    stays as it is (losses NaN, skills -1); with ``lax.map`` over the runs its iterations
-    are skipped, not computed."""
+
+def config_knobs(cfg: Config, n_runs: int) -> Knobs:
+    net = cfg.network
+    acts = [config_mod.ACTIVATIONS.index(a) for a in
+            (net.conv_activation, net.hidden3_activation, net.hidden4_activation)]
+    return Knobs(jnp.tile(jnp.asarray(acts, jnp.int32), (n_runs, 1)),
+                 jnp.tile(jnp.asarray([net.hidden3, net.hidden4], jnp.int32), (n_runs, 1)))
+
+
+# What a sweep group may trace per run (``make_chunk``'s ``traced``).
+TRACED = ("activations", "widths", "lengths")
+
+
+def _run_network(net, knobs: Knobs, traced):
+    """The network a run computes, and its update mask (a padded network)."""
+    run_net = network.with_activations(net, knobs.acts) if "activations" in traced else net
+    mask = network.width_mask(net, knobs.widths) if "widths" in traced else None
+    return run_net, mask
+
+
+def _program_network(net, traced):
+    return network.shape_only(net) if "activations" in traced else net
+
+
+def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
+               batch: int | None = None, traced: frozenset = frozenset()):
+    """The training program of ``stage`` (``_make_chunk``), keyed by what decides it: the
+    rates are data, so configs that differ only in them (two studies, a sweep's points)
+    share one compiled program."""
+    if stage.lengths:
+        traced = traced | {"lengths"}
+    cfg = Config(network=_program_network(cfg.network, traced), reduction=cfg.reduction,
+                 eval_every=cfg.eval_every, train_batches=cfg.train_batches)
+    stage = dataclasses.replace(stage, name="", iterations=cfg.eval_every, eta_num=0.0,
+                                eta_gest=0.0, lengths=())
+    return _make_chunk(cfg, stage, path, batch, frozenset(traced))
+
+
+@functools.lru_cache(maxsize=32)
+def _make_chunk(cfg: Config, stage: StageConfig, path: str, batch: int | None,
+                traced: frozenset):
+    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all runs (a run is
+    a seed, or a seed and a length in a length search, or a sweep's grid point and seed;
+    ``batch``: how the run axis is batched, see ``over_seeds``). ``traced``: which of
+    ``TRACED`` the runs' ``Knobs`` and lengths set (a sweep group); else the config's.
+
+    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule, lengths,
+    knobs)`` -> ``(params, losses [R, n, 2], skills [R, n, n_sub])``. A run past its own
+    length (with ``stage.lengths`` or traced lengths) stays as it is (losses NaN, skills
+    -1); with ``lax.map`` over the runs its iterations are skipped, not computed."""
     net, n_train = cfg.network, cfg.train_batches
     fixed = jnp.asarray([skill_id(s) for s in stage.skills], jnp.int32)
+    per_run_lengths = "lengths" in traced
 
-    def one_run(params, scene, train, start, etas, key, schedule, length):
+    def one_run(params, scene, train, start, etas, key, schedule, length, knobs):
+        run_net, mask = _run_network(net, knobs, traced)
+
         def step(params, it):
             b = it % n_train
             lay = Layouts(train.columns[b], train.keys[b])
@@ -123,8 +187,9 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
                 drawn = draw_counting_skill(key, schedule, it, length)
                 skills = jnp.concatenate([fixed, drawn[None]])
             params, ls = learning.sgd_step(
-                params, net, scene, learning.Batch(lay, skills), etas,
-                train_number=stage.train_number, reduction=cfg.reduction, path=path)
+                params, run_net, scene, learning.Batch(lay, skills), etas,
+                train_number=stage.train_number, reduction=cfg.reduction, path=path,
+                grad_mask=mask)
             return params, (jnp.stack([ls.number, ls.gesture]), skills)
 
         def frozen(params, it):
@@ -133,36 +198,43 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
 
         def body(params, i):
             it = start + i
-            if not stage.lengths:
+            if not per_run_lengths:
                 return step(params, it)
             return jax.lax.cond(it < length, step, frozen, params, it)
         return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
 
-    def chunk(params, scene, train, start, etas, keys, schedule, lengths):
+    def chunk(params, scene, train, start, etas, keys, schedule, lengths, knobs):
         def per_run(xs, shared):
-            p, tr, eta, key, length = xs
+            p, tr, eta, key, length, kn = xs
             scene, start, schedule = shared
-            return one_run(p, scene, tr, start, eta, key, schedule, length)
-        params, (ls, skills) = over_seeds(per_run, (params, train, etas, keys, lengths),
+            return one_run(p, scene, tr, start, eta, key, schedule, length, kn)
+        params, (ls, skills) = over_seeds(per_run,
+                                          (params, train, etas, keys, lengths, knobs),
                                           (scene, start, schedule), batch)
         return params, ls, skills
     return jax.jit(chunk)
 
 
+def make_evaluate(cfg: Config, batch: int | None = None, traced: frozenset = frozenset()):
+    """The evaluation program (``_make_evaluate``); it depends on the network alone."""
+    traced = frozenset(traced) & {"activations", "widths"}
+    return _make_evaluate(_program_network(cfg.network, traced), batch, traced)
+
+
 @functools.lru_cache(maxsize=32)
-def make_evaluate(cfg: Config, batch: int | None = None):
+def _make_evaluate(net, batch: int | None, traced: frozenset):
     """A jitted program: accuracies [R, 6, 10, 3] of all runs on a test set; a run whose
     ``mask`` is False is not evaluated (NaN)."""
-    net = cfg.network
 
-    def one(params, scene, test, on):
+    def one(params, scene, test, on, knobs):
+        run_net, _ = _run_network(net, knobs, traced)
         nan = jnp.full((len(SKILLS), 10, len(evaluation.METRICS)), jnp.nan, jnp.float32)
-        return jax.lax.cond(on, lambda: evaluation.evaluate(params, net, scene, test),
+        return jax.lax.cond(on, lambda: evaluation.evaluate(params, run_net, scene, test),
                             lambda: nan)
 
-    def evaluate(params, scene, test, mask):
-        return over_seeds(lambda xs, sc: one(xs[0], sc, xs[1], xs[2]),
-                          (params, test, mask), scene, batch)
+    def evaluate(params, scene, test, mask, knobs):
+        return over_seeds(lambda xs, sc: one(xs[0], sc, xs[1], xs[2], xs[3]),
+                          (params, test, mask, knobs), scene, batch)
     return jax.jit(evaluate)
 
 
@@ -186,20 +258,36 @@ def _map_seeds(f, xs, shared, batch):
     return jax.lax.map(g, xs, batch_size=batch)
 
 
+def _seed_mesh(n: int):
+    devices = jax.devices()
+    n_dev = min(len(devices), n)
+    return jax.sharding.Mesh(np.asarray(devices[:n_dev]), ("seeds",)), n_dev
+
+
+def place_runs(tree):
+    """Put arrays with a leading run axis where ``over_seeds`` leaves its outputs (one
+    contiguous shard per device), so that a program's first call sees the same input
+    layout as the later ones and compiles once, not twice."""
+    n = jax.tree.leaves(tree)[0].shape[0]
+    mesh, n_dev = _seed_mesh(n)
+    if n_dev <= 1 or n % n_dev:
+        return tree
+    return jax.device_put(tree, jax.sharding.NamedSharding(
+        mesh, jax.sharding.PartitionSpec("seeds")))
+
+
 def over_seeds(f, xs, shared=(), batch: int | None = None):
     """``f(x, shared)`` for every seed's slice ``x`` of ``xs`` (leading seed axis), in one
     program: seeds sharded over the devices, ``shared`` replicated. A seed count that the
     devices do not divide is padded with copies of the last seed, dropped afterwards."""
     batch = SEED_BATCH if batch is None else batch
     n = jax.tree.leaves(xs)[0].shape[0]
-    devices = jax.devices()
-    n_dev = min(len(devices), n)
+    mesh, n_dev = _seed_mesh(n)
     if n_dev <= 1:
         return _map_seeds(f, xs, shared, batch)
     pad = -n % n_dev
     if pad:
         xs = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), xs)
-    mesh = jax.sharding.Mesh(np.asarray(devices[:n_dev]), ("seeds",))
     spec = jax.sharding.PartitionSpec("seeds")
     out = jax.shard_map(lambda x, s: _map_seeds(f, x, s, batch), mesh=mesh,
                         in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec,
@@ -357,7 +445,7 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
 
 
 def _evaluate_point(evaluate, params, scene, tests, m: dict, point: int,
-                    stage: StageConfig, eval_every: int) -> None:
+                    stage: StageConfig, eval_every: int, knobs: Knobs) -> None:
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
     every point if the stage asks, else at each run's last point."""
@@ -368,26 +456,40 @@ def _evaluate_point(evaluate, params, scene, tests, m: dict, point: int,
         mask = active if (ti == 0 or stage.extra_sets_every_point) else last
         if mask.any():
             m["accuracy"][:, point, ti] = np.asarray(
-                evaluate(params, scene, tests[name], jnp.asarray(mask)))
+                evaluate(params, scene, tests[name], jnp.asarray(mask), knobs))
+
+
+class RunPlan(NamedTuple):
+    """A sweep group's per-run values (leading run axis), in place of its stages' own."""
+    etas: dict[str, np.ndarray]      # stage name -> [R, 2] (eta_num, eta_gest)
+    lengths: dict[str, np.ndarray]   # stage name -> [R] iterations of each run
+    knobs: Knobs
+    traced: frozenset                # which of TRACED vary
 
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, path: str = "local",
-               seed_batch: int | None = None):
+               seed_batch: int | None = None, plan: RunPlan | None = None,
+               on_chunk=None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
-    keys) for ``seeds`` from ``params``; checkpoint after every chunk. Returns
-    ``(params, metrics)``, metrics per stage name."""
+    keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
+    ``plan``: per-run rates, lengths and network settings (a sweep group).
+    ``on_chunk(iterations_done)``: called after every chunk. Returns ``(params,
+    metrics)``, metrics per stage name."""
     keys = seed_keys(seeds)
     n = len(seeds)
     scene = render.make_scene()
     train = training_sets(cfg, keys)
     seed_batch = SEED_BATCH if seed_batch is None else seed_batch
-    evaluate = make_evaluate(cfg, seed_batch)
+    traced = plan.traced if plan else frozenset()
+    knobs = plan.knobs if plan else config_knobs(cfg, n)
+    evaluate = make_evaluate(cfg, seed_batch, traced)
     metrics = dict(resume.metrics) if resume else {}
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
     if resume:
         params = resume.params
+    params = place_runs(params)
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
@@ -399,31 +501,40 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             bar.set_description(stage.name)
             n_chunks = stage.iterations // cfg.eval_every
             tests = test_sets(cfg, keys, stage_offset + si)
-            chunk = make_chunk(cfg, stage, path, seed_batch)
-            etas = jnp.broadcast_to(jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32),
-                                    (n, 2))
-            lengths = jnp.asarray(run_lengths(stage, n), jnp.int32)
+            chunk = make_chunk(cfg, stage, path, seed_batch, traced)
+            if plan:
+                etas = jnp.asarray(plan.etas[stage.name], jnp.float32)
+                lengths = np.asarray(plan.lengths[stage.name], np.int64)
+            else:
+                etas = jnp.broadcast_to(
+                    jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32), (n, 2))
+                lengths = run_lengths(stage, n)
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None
                                    else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
             start_chunk = first_chunk if si == first_stage else 0
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
-                _evaluate_point(evaluate, params, scene, tests, m, 0, stage, cfg.eval_every)
+                m["lengths"] = lengths
+                _evaluate_point(evaluate, params, scene, tests, m, 0, stage, cfg.eval_every,
+                                knobs)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
                 params, ls, skills = chunk(params, scene, train, jnp.int32(start), etas,
-                                           keys.schedule, schedule, lengths)
+                                           keys.schedule, schedule,
+                                           jnp.asarray(lengths, jnp.int32), knobs)
                 sl = slice(start, start + cfg.eval_every)
                 m["loss"][:, sl] = np.asarray(ls)
                 m["skills"][:, sl] = np.asarray(skills)
                 _evaluate_point(evaluate, params, scene, tests, m, c + 1, stage,
-                                cfg.eval_every)
+                                cfg.eval_every, knobs)
                 write_checkpoint(ckpt_path, digest, seeds,
                                  Checkpoint(si, c + 1, params, metrics))
                 bar.update(cfg.eval_every)
                 bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
+                if on_chunk is not None:
+                    on_chunk(cfg.eval_every)
                 chunks_run += 1
                 if stop_after is not None and chunks_run >= stop_after:
                     raise RunInterrupted(f"stopped after {chunks_run} chunks")
