@@ -93,6 +93,17 @@ def _cmd_report(args: argparse.Namespace) -> None:
     print(f"wrote {path} and {path.parent / 'figures'}/")
 
 
+def _cmd_sweep(args: argparse.Namespace) -> None:
+    from jcount import sweep
+    summary = sweep.run_sweep(args.file, args.out, resume=args.resume,
+                              progress=not args.quiet, one_by_one=args.one_by_one)
+    best = summary["best"]
+    print(f"{summary['points']} points x {len(summary['seeds'])} seeds in "
+          f"{summary['groups']} program(s), {summary['wall_s']} s; best: point "
+          f"{best['point']} {summary['score']} {best['mean']:.3f}")
+    print(f"wrote {args.out}/points.csv, points.json, best.toml, summary.json, figures/")
+
+
 def _cmd_bench(args: argparse.Namespace) -> None:
     from jcount import bench
     bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations,
@@ -143,6 +154,18 @@ def make_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="statistics, figures and report.md of a study run")
     rep.add_argument("run_dir", help="a folder a study wrote (config.toml, metrics.npz)")
     rep.set_defaults(run=_cmd_report)
+
+    sw = sub.add_parser("sweep", help="a hyperparameter grid (sweeps/*.toml): every point "
+                                      "and seed, points sharing shapes as one program")
+    sw.add_argument("file", help="a sweep .toml file (see sweeps/)")
+    sw.add_argument("--out", required=True, help="output folder (e.g. results/sweeps/NAME)")
+    sw.add_argument("--resume", action="store_true",
+                    help="continue the sweep in --out: finished groups are kept, the "
+                         "running one resumes from its checkpoint")
+    sw.add_argument("--one-by-one", action="store_true",
+                    help="run every point as its own program (to compare against)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(run=_cmd_sweep)
 
     bench = sub.add_parser("bench", help="measure training and evaluation throughput")
     bench.add_argument("--json", action="store_true", help="print JSON, not a table")

@@ -96,3 +96,14 @@ def test_study_file_and_report_errors_name_the_problem(tmp_path, capsys):
     assert cli.default_out(3, "paper") == "results/study3"
     assert cli.default_out(2, "quick") == "results/study2-quick"
     assert cli.default_out("sweeps/mine.toml", "quick") == "results/mine-quick"
+
+
+def test_sweep_errors_before_compiling(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('base = 2\n[axes]\nnetwork.hidden3 = []\n')
+    assert cli.main(["sweep", str(bad), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "network.hidden3 is empty" in err and str(bad) in err
+    assert cli.main(["sweep", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert sorted(os.listdir(tmp_path)) == ["bad.toml"]

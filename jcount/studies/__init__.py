@@ -6,7 +6,8 @@ A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), a
 ``[network]`` and top-level ``Config`` fields, and ``[quick]``: the quick scale's
 iteration counts (``main``, and ``lengths`` for a length search). ``pretraining.toml``
 holds the two pre-training sessions every study shares. ``jcount study FILE.toml`` runs a
-study file of your own.
+study file of your own, or a whole config (with its ``[[pretraining]]`` stages, as a
+sweep's ``best.toml`` holds), used as it is, at its own scale.
 """
 from __future__ import annotations
 
@@ -96,6 +97,15 @@ def study_file(study) -> tuple[str, dict]:
 def study_config(study, scale: str = "paper", **overrides) -> Config:
     """Pre-training followed by the main training of ``study`` (1, 2, 3 or a study file)."""
     where, data = study_file(study)
+    if "pretraining" in data:  # a whole config (a sweep's best.toml): used as it is
+        try:
+            cfg = from_dict(data)
+        except JcountError as e:
+            raise JcountError(f"{where}: {e}") from None
+        if cfg.main is None or cfg.study not in STUDIES:
+            raise JcountError(f"{where}: a whole config needs `study = 1, 2 or 3` and a "
+                              f"[main] table")
+        return dataclasses.replace(cfg, **overrides) if overrides else cfg
     unknown = sorted(set(data) - _STUDY_KEYS)
     if unknown:
         raise JcountError(f"{where}: unknown field(s) {unknown}")
