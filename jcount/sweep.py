@@ -582,7 +582,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
             ckpt = out / "groups" / f"g{gi}.checkpoint.npz"
             n_runs = len(g.points) * len(sweep.seeds)
             metrics = run_group(sweep, g, ckpt, _group_digest(sweep, gi),
-                                on_chunk=lambda k, n=n_runs: bar.update(k * n),
+                                on_chunk=lambda k, n=n_runs: bar.update(round(k * n)),
                                 stop_after=stop_after)
             compiles += 1
             scores[gi] = _write_group(out, sweep, gi, metrics)

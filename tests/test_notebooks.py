@@ -11,7 +11,7 @@ PAIRS = sorted(NOTEBOOKS.glob("*.ipynb"))
 
 def test_the_notebooks_are_there():
     names = {p.stem for p in PAIRS}
-    assert {"scene_and_skills", "study1", "study2", "study3", "tiny_study"} <= names
+    assert {"scene_and_skills", "study1", "study2", "study3", "sweeps", "tiny_study"} <= names
 
 
 @pytest.mark.parametrize("ipynb", PAIRS, ids=lambda p: p.stem)
