@@ -164,6 +164,34 @@ def test_points_sharing_their_pretraining_equal_their_studies(swept, tmp_path):
                                               z["main/loss"][seed])
 
 
+def test_training_lengths_on_an_axis_share_a_program(swept, tmp_path):
+    """Points of different lengths run in one program, each frozen past its own length:
+    the short one is the first iterations of the long one, scored at its own end."""
+    _, out, _, _ = swept
+    text = (BASE.replace('score = "counting"', 'score = "pointing"\nstages = '
+                         '"gesture_pretraining"')
+            .replace("gesture_pretraining.iterations = 4\n", "")
+            + "network.filters = 2\ngesture_pretraining.eta_gest = 0.004\n"
+              "[axes]\ngesture_pretraining.iterations = [2, 4]\n")
+    path = _write(tmp_path, text)
+    s = sweep.load_sweep(path)
+    (g,) = s.groups
+    assert g.traced == {"lengths"} and g.config.pretraining[0].iterations == 4
+    sweep.run_sweep(path, tmp_path / "out", progress=False)
+    with np.load(tmp_path / "out" / "groups" / "g0.npz") as z:
+        loss, acc = z["gesture_pretraining/loss"], z["gesture_pretraining/accuracy"]
+        assert z["gesture_pretraining/lengths"].tolist() == [2, 4]
+    with np.load(out / "groups" / "g0.npz") as z:           # the same point, 4 iterations
+        ref_loss, ref_acc = z["gesture_pretraining/loss"][0], z["gesture_pretraining/accuracy"][0]
+    np.testing.assert_array_equal(loss[1], ref_loss)
+    np.testing.assert_array_equal(loss[0, :2], ref_loss[:2])
+    assert np.isnan(loss[0, 2:]).all() and np.isnan(acc[0, 2, 0]).all()
+    np.testing.assert_array_equal(acc[0, :2, 0], ref_acc[:2, 0])
+    table = json.loads((tmp_path / "out" / "points.json").read_text())
+    pointing = lambda a: float(a[0, 1, :, 2].mean())         # standard set, skill 1, gesture
+    assert table[0]["mean"] == pytest.approx(pointing(acc[0, 1]), abs=1e-4)
+
+
 def test_outputs(swept):
     path, out, summary, _ = swept
     table = json.loads((out / "points.json").read_text())
