@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,7 @@ import numpy as np
 from scipy import stats
 
 from jcount import JcountError
-from jcount.config import Config, from_dict
+from jcount.config import Config
 from jcount.skills import COUNTING, SKILLS
 from jcount.studies import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 
@@ -167,12 +166,8 @@ def load_run(path: str | Path) -> Run:
         if not (path / name).exists():
             raise JcountError(f"{path} holds no run: {name} is missing (a study writes "
                               f"it; run `jcount study N --out {path}` first)")
-    try:
-        data = tomllib.loads((path / "config.toml").read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"{path}/config.toml is not valid TOML: {e}") from None
-    seeds = list(data.pop("run", {}).get("seeds", []))
-    cfg = from_dict(data)
+    from jcount.run import read_run_config
+    cfg, seeds = read_run_config(path / "config.toml")
     if cfg.main is None:
         raise JcountError(f"{path} is a pre-training, not a study (no main stage)")
     from jcount.run import load_npz, run_lengths

@@ -14,8 +14,6 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import tomllib
-
 from jcount import JcountError
 from jcount.scene import camera
 from jcount.skills import SKILLS
@@ -299,11 +297,5 @@ def from_dict(d: dict) -> Config:
 
 
 def load_toml(path: str | Path) -> Config:
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise JcountError(f"config file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as e:
-        raise JcountError(f"config file {path} is not valid TOML: {e}") from None
-    return from_dict(data)
+    from jcount.io import read_toml
+    return from_dict(read_toml(path, "config file"))

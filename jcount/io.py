@@ -1,10 +1,13 @@
-"""Atomic file writes: results already on disk are never half-overwritten."""
+"""Files: atomic writes (results already on disk are never half-overwritten), and
+reading TOML with errors that name the file."""
 from __future__ import annotations
 
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+
+import tomllib
 
 from jcount import JcountError
 
@@ -37,3 +40,15 @@ def atomic_path(path: str | os.PathLike):
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def read_toml(path: str | os.PathLike, what: str = "") -> dict:
+    """The TOML file at ``path``; a missing or malformed file is a ``JcountError`` naming
+    it (``what``: "sweep file", "config file", ...)."""
+    name = f"{what} {path}".strip()
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise JcountError(f"{name} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise JcountError(f"{name} is not valid TOML: {e}") from None

@@ -30,7 +30,7 @@ import numpy as np
 from jcount import JcountError, evaluation, learning, network
 from jcount import config as config_mod
 from jcount.config import Config, StageConfig
-from jcount.io import atomic_path
+from jcount.io import atomic_path, read_toml
 from jcount.scene import layouts, render
 from jcount.scene.layouts import Layouts
 from jcount.skills import COUNTING, SKILLS, skill_id
@@ -625,13 +625,10 @@ def run_config_toml(cfg: Config, seeds) -> str:
 
 
 def read_run_config(path: Path) -> tuple[Config, list[int]]:
-    import tomllib
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise JcountError(f"{path} does not exist: nothing to resume") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"{path} is not valid TOML: {e}") from None
+    """A run's ``config.toml``: its config and seeds."""
+    if not path.exists():
+        raise JcountError(f"{path} does not exist: nothing to resume")
+    data = read_toml(path)
     run = data.pop("run", {})
     return config_mod.from_dict(data), list(run.get("seeds", []))
 

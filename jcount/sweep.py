@@ -36,13 +36,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import tomllib
 
 from jcount import JcountError, network, run, studies
 from jcount import config as config_mod
 from jcount.analysis import mean_ci
 from jcount.config import ACTIVATIONS, Config, NetworkConfig, StageConfig
-from jcount.io import atomic_path
+from jcount.io import atomic_path, read_toml
 from jcount.skills import COUNTING, SKILLS
 
 SWEEP_FORMAT = 1
@@ -195,12 +194,7 @@ def load_sweep(path: str | Path) -> Sweep:
     Errors name the file and the problem."""
     path = Path(path)
     where = str(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise JcountError(f"sweep file {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"sweep file {path} is not valid TOML: {e}") from None
+    data = read_toml(path, "sweep file")
     unknown = sorted(set(data) - _SWEEP_KEYS)
     if unknown:
         _fail(where, f"unknown field(s) {unknown}; known: {', '.join(sorted(_SWEEP_KEYS))}")

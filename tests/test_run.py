@@ -28,18 +28,6 @@ def tiny(study=3, lengths=(2, 4), main=4, **net):
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    old = os.environ.get("JCOUNT_CACHE")
-    path = tmp_path_factory.mktemp("cache")
-    os.environ["JCOUNT_CACHE"] = str(path)
-    yield path
-    if old is None:
-        os.environ.pop("JCOUNT_CACHE")
-    else:
-        os.environ["JCOUNT_CACHE"] = old
-
-
-@pytest.fixture(scope="module")
 def study(cache, tmp_path_factory):
     """An uninterrupted tiny Study 3 of seeds 0 and 1, lengths 2 and 4: runs (seed, L)
     = (0, 2), (0, 4), (1, 2), (1, 4)."""

@@ -6,7 +6,6 @@ traced activations and padded widths are compared step by step)."""
 import dataclasses
 import json
 import logging
-import os
 
 import jax
 import jax.numpy as jnp
@@ -64,17 +63,6 @@ class _Compiles(logging.Handler):
         msg = record.getMessage()
         if msg.startswith("Finished XLA compilation of "):
             self.names.append(msg.split(" of ", 1)[1].split(" in ")[0])
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    old = os.environ.get("JCOUNT_CACHE")
-    os.environ["JCOUNT_CACHE"] = str(tmp_path_factory.mktemp("cache"))
-    yield
-    if old is None:
-        os.environ.pop("JCOUNT_CACHE")
-    else:
-        os.environ["JCOUNT_CACHE"] = old
 
 
 @pytest.fixture(scope="module")

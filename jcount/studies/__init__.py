@@ -12,12 +12,14 @@ sweep's ``best.toml`` holds), used as it is, at its own scale.
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from importlib import resources
 from pathlib import Path
 
+import tomllib
+
 from jcount import JcountError
 from jcount.config import SCALES, Config, from_dict
+from jcount.io import read_toml
 
 STUDIES = (1, 2, 3)
 
@@ -29,15 +31,6 @@ CHILDREN_MEAN = sum(CHILDREN.values()) / len(CHILDREN)      # 0.70: Study 3's ta
 
 _STUDY_KEYS = {"study", "description", "main", "quick", "network"} | {
     f.name for f in dataclasses.fields(Config)} - {"pretraining", "scale", "study"}
-
-
-def _read(path: Path, where: str) -> dict:
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise JcountError(f"study file {path} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"{where} is not valid TOML: {e}") from None
 
 
 def _packaged(name: str) -> dict:
@@ -89,7 +82,7 @@ def study_file(study) -> tuple[str, dict]:
     """(where, contents) of study ``study``: 1, 2, 3 or the path of a study file."""
     if isinstance(study, (str, Path)) and str(study).endswith(".toml"):
         path = Path(study)
-        return str(path), _read(path, f"study file {path}")
+        return str(path), read_toml(path, "study file")
     n = check_study(study)
     return f"study{n}.toml", _packaged(f"study{n}.toml")
 

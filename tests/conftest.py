@@ -1,0 +1,17 @@
+"""Fixtures shared by the test modules."""
+import os
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    """A fresh ``$JCOUNT_CACHE`` (pre-trained networks, checkpoints) for the module."""
+    old = os.environ.get("JCOUNT_CACHE")
+    path = tmp_path_factory.mktemp("cache")
+    os.environ["JCOUNT_CACHE"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("JCOUNT_CACHE")
+    else:
+        os.environ["JCOUNT_CACHE"] = old
