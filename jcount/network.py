@@ -118,18 +118,17 @@ def pad_params(params: Params, wide: NetworkConfig) -> Params:
     if h3 > H3 or h4 > H4:
         raise ValueError(f"widths ({h3}, {h4}) exceed the padded ({H3}, {H4})")
 
-    def into(a, shape, at=None):
-        out = jnp.zeros(shape, a.dtype)
-        return out.at[tuple(slice(0, n) for n in a.shape)].set(a) if at is None else at(out)
+    def into(a, shape):
+        return jnp.zeros(shape, a.dtype).at[tuple(slice(0, n) for n in a.shape)].set(a)
 
     w4 = params["hidden4"]["w"]
+    w4_wide = (jnp.zeros((H3 + N_TRIGGERS, H4), w4.dtype)
+               .at[:h3, :h4].set(w4[:h3]).at[H3:, :h4].set(w4[h3:]))
     return {
         "conv": params["conv"],
         "hidden3": {"w": into(params["hidden3"]["w"], (wide.flat_size(), H3)),
                     "b": into(params["hidden3"]["b"], (H3,))},
-        "hidden4": {"w": into(w4, (H3 + N_TRIGGERS, H4),
-                              lambda z: z.at[:h3, :h4].set(w4[:h3])
-                                         .at[H3:, :h4].set(w4[h3:])),
+        "hidden4": {"w": w4_wide,
                     "u": into(params["hidden4"]["u"], (H4, H4)),
                     "b": into(params["hidden4"]["b"], (H4,))},
         "number": {"w": into(params["number"]["w"], (H4, N_WORDS)),

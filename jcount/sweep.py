@@ -558,7 +558,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
                dynamic_ncols=True, smoothing=0.3)
     bar.update(sum(group_iterations(sweep, sweep.groups[gi]) for gi in done_groups))
     scores = {gi: _read_group(out, sweep, gi)[1] for gi in done_groups}
-    compiles = 0
+    groups_run = 0
 
     def note():
         done = sum(len(sweep.groups[gi].points) for gi in scores)
@@ -578,7 +578,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
             metrics = run_group(sweep, g, ckpt, _group_digest(sweep, gi),
                                 on_chunk=lambda k, n=n_runs: bar.update(round(k * n)),
                                 stop_after=stop_after)
-            compiles += 1
+            groups_run += 1
             scores[gi] = _write_group(out, sweep, gi, metrics)
             ckpt.unlink(missing_ok=True)
             note()
@@ -589,7 +589,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
     summary = {"sweep": sweep.name, "description": sweep.description, "base": sweep.base,
                "score": sweep.score, "score_label": SCORES[sweep.score].label,
                "seeds": sweep.seeds, "points": len(sweep.points),
-               "groups": len(sweep.groups), "groups_run_now": compiles,
+               "groups": len(sweep.groups), "groups_run_now": groups_run,
                "programs": len(programs),
                "compiles": sum(getattr(f, "_cache_size", lambda: 0)() for f in programs),
                "traced": [sorted(g.traced) for g in sweep.groups],
