@@ -21,6 +21,7 @@ from scipy import stats
 
 from jcount import JcountError
 from jcount.config import Config
+from jcount.io import read_json
 from jcount.skills import COUNTING, SKILLS
 from jcount.studies import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 
@@ -171,7 +172,9 @@ def load_run(path: str | Path) -> Run:
     if cfg.main is None:
         raise JcountError(f"{path} is a pre-training, not a study (no main stage)")
     from jcount.run import load_npz, run_lengths
-    z = load_npz(path / "metrics.npz", "metrics file")
+    z = load_npz(path / "metrics.npz", "metrics file",
+                 "this run's results are damaged: rerun its command (jcount study ... "
+                 "--out NEW) into a fresh folder; cached pre-training is reused")
     metrics: dict[str, dict] = {}
     for key, value in z.items():
         if "/" in key:
@@ -184,7 +187,7 @@ def load_run(path: str | Path) -> Run:
         m.setdefault("lengths", run_lengths(stage, m["accuracy"].shape[0]))
     summary = {}
     if (path / "summary.json").exists():
-        summary = json.loads((path / "summary.json").read_text())
+        summary = read_json(path / "summary.json", "summary file")
     return Run(path, cfg, seeds, metrics, summary)
 
 

@@ -75,6 +75,10 @@ def _cmd_study(args: argparse.Namespace) -> None:
     from jcount import run, studies
     cfg = studies.study_config(args.study, args.scale)
     out = args.out or default_out(args.study, args.scale)
+    changes = studies.scale_changes(args.study, args.scale)
+    if changes:
+        print(f"{args.scale} scale (the study's [quick] table; --scale paper runs it as "
+              f"written): " + ", ".join(changes), file=sys.stderr)
     summary = run.run_study(cfg, range(args.seeds), out, resume=args.resume,
                             progress=not args.quiet)
     keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "length",

@@ -36,10 +36,51 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
+        # mkstemp makes the file 0600; a result gets the mode any file the user writes
+        # gets (0666 less the umask), so others on a shared machine can read it
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def read_json(path: str | os.PathLike, what: str = ""):
+    """The JSON file at ``path``; a missing or malformed file is a ``JcountError`` naming
+    it."""
+    import json
+    name = f"{what} {path}".strip()
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise JcountError(f"{name} does not exist") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise JcountError(f"{name} is not valid JSON ({e}): it is corrupt or was cut "
+                          f"short") from None
+
+
+def code_commit() -> str | None:
+    """The git commit of the jcount code that is running (with "+dirty" when its tracked
+    files differ from it), written into every summary so a result names the code that
+    made it; None outside a git checkout."""
+    import subprocess
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"],
+                              capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "-uno",
+                                "--", "jcount"], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head.stdout.strip()[:12] + ("+dirty" if dirty.stdout.strip() else "")
 
 
 def read_toml(path: str | os.PathLike, what: str = "") -> dict:

@@ -52,10 +52,30 @@ def _fmt_p(p) -> str:
     return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
 
 
+# Degenerate statistics, worded for what they are: with no variance within the groups
+# (every seed scores the same), a test statistic is infinite when the means differ and
+# undefined (0 / 0) when they do not.
+NO_VARIANCE = "no variance: every seed scores the same"
+
+
+def _fmt_stat(name: str, value, p, df_within: int | None = None) -> str:
+    if df_within == 0:
+        return f"{name} undefined (one seed per group: no variance to test against)"
+    if value is None or np.isnan(value):
+        return f"{name} undefined ({NO_VARIANCE}, and the means are equal)"
+    if np.isinf(value):
+        return f"{name} = {'-' if value < 0 else ''}inf ({NO_VARIANCE}; the means differ)"
+    return f"{name} = {value:.2f}, {_fmt_p(p)}"
+
+
 def _fmt_t(t: dict) -> str:
-    if t["t"] is None or not np.isfinite(t["t"]):
-        return f"t({t['df']}) = n/a"
-    return f"t({t['df']}) = {t['t']:.2f}, {_fmt_p(t['p'])}"
+    return _fmt_stat(f"t({t['df']})", t["t"], t["p"], t["df"])
+
+
+def _not_significant(p) -> bool:
+    """No significant difference: p >= 0.05, or no p at all (two groups with no variance
+    and equal means do not differ)."""
+    return p is None or not np.isfinite(p) or p >= 0.05
 
 
 def _pct(x: float) -> str:
@@ -104,12 +124,12 @@ def findings(study: int, at: dict) -> list[tuple[str, bool, str]]:
                     _greater(at, "count_point", "puppet")
                     and _greater(at, "puppet", "count_nopoint"), f"{nums}; {tukeys}"))
         ch = at["children"]
-        same = all(ch[s]["p"] is not None and ch[s]["p"] >= 0.05 for s in COUNTING)
+        same = all(_not_significant(ch[s]["p"]) for s in COUNTING)
         out.append(("no condition differs from the children", same,
                     "; ".join(f"{SHORT[s]} {_fmt_t(ch[s])}" for s in COUNTING)))
     d = at["distance"]
     out.append(("close rows counted at least as well as far rows (difference n.s.)",
-                all(d[s]["close"] >= d[s]["far"] and (d[s]["p"] is None or d[s]["p"] >= 0.05)
+                all(d[s]["close"] >= d[s]["far"] and _not_significant(d[s]["p"])
                     for s in ("count_point", "puppet")),
                 "; ".join(f"{SHORT[s]} close {_pct(d[s]['close'])} far {_pct(d[s]['far'])} "
                           f"{_fmt_t(d[s])}" for s in ("count_point", "puppet"))))
@@ -304,10 +324,9 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     lines += _table(["condition", f"number at {at['middle_iteration']}",
                      f"number at {L}", f"gesture at {L}"], rows)
     a = at["anova"]
-    fmt_f = "n/a" if a["F"] is None or not np.isfinite(a["F"]) else f"{a['F']:.2f}"
     lines += ["", "### Statistics", ""]
     rows = [["one-way ANOVA over skills 4-6",
-             f"F({a['df'][0]}, {a['df'][1]}) = {fmt_f}, {_fmt_p(a['p'])}",
+             _fmt_stat(f"F({a['df'][0]}, {a['df'][1]})", a["F"], a["p"], a["df"][1]),
              paper.get("anova", "") if L == paper.get("length") else ""]]
     for pair in PAIRS:
         x, y = pair.split("-")
@@ -343,7 +362,9 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
              f"{studies.description(study)}. {st['seeds']} seeds, scale `{cfg.scale}`, "
              f"main training {cfg.main.iterations} iterations"
              + (f" (lengths {st['lengths']})" if len(st["lengths"]) > 1 else "") + ".",
-             f"Rerun: `jcount study {study} --seeds {st['seeds']} --scale {cfg.scale}`; "
+             f"Rerun: `jcount study {study} --seeds {st['seeds']} --scale {cfg.scale} "
+             f"--out {run.path.parent / (run.path.name + '-rerun')}` (a folder of its own: "
+             f"a run never overwrites one); "
              f"this report: `jcount report {run.path}`. Accuracy: number accuracy (all 15 "
              f"words right) on the standard test set, per seed the mean over numerosities "
              f"1-10; tests over seeds (scipy.stats).", ""]

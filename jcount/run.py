@@ -30,7 +30,7 @@ import numpy as np
 from jcount import JcountError, evaluation, learning, network
 from jcount import config as config_mod
 from jcount.config import Config, StageConfig
-from jcount.io import atomic_path, read_toml
+from jcount.io import atomic_path, code_commit, read_toml
 from jcount.scene import layouts, render
 from jcount.scene.layouts import Layouts
 from jcount.skills import COUNTING, SKILLS, skill_id
@@ -359,15 +359,21 @@ def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
         np.savez(f, **arrays)
 
 
-def load_npz(path: Path, what: str) -> dict[str, np.ndarray]:
+def load_npz(path: Path, what: str, advice: str = "delete it to start over"
+             ) -> dict[str, np.ndarray]:
+    """The arrays of the .npz file at ``path``; a missing, truncated or foreign file is a
+    ``JcountError`` naming it, with ``advice`` (what the user can do about it)."""
     try:
         with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ValueError("a single array, not an .npz archive")
             return {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise JcountError(f"{what} {path} does not exist") from None
     except Exception as e:  # noqa: BLE001  (BadZipFile, ValueError, OSError, EOFError...)
-        raise JcountError(f"{what} {path} is corrupt or unreadable "
-                          f"({type(e).__name__}: {e}); delete it to start over") from None
+        # numpy's own text may advise loading the file with pickles allowed: not ours
+        raise JcountError(f"{what} {path} is corrupt, cut short or not a jcount .npz file "
+                          f"({type(e).__name__}); {advice}") from None
 
 
 def param_shapes(cfg: Config, n_seeds: int):
@@ -432,10 +438,12 @@ def read_checkpoint(path: Path, digest: str, seeds, cfg: Config, stages) -> Chec
 # ---------------------------------------------------------------------------------------
 # Running stages
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int, desc: str, enabled: bool, initial: int = 0):
+    """A bar that starts at ``initial`` iterations (a resumed run's): they count toward
+    the total, not toward the rate."""
     from tqdm import tqdm
-    return tqdm(total=total, desc=desc, unit="it", disable=not enabled, dynamic_ncols=True,
-                smoothing=0.3)
+    return tqdm(total=total, initial=initial, desc=desc, unit="it", disable=not enabled,
+                dynamic_ncols=True, smoothing=0.3)
 
 
 def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
@@ -506,8 +514,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
-    bar = _progress(total, stages[first_stage].name, progress)
-    bar.update(done)
+    bar = _progress(total, stages[first_stage].name, progress, initial=done)
     try:
         for si in range(first_stage, len(stages)):
             stage = stages[si]
@@ -607,7 +614,8 @@ def load_pretrained(cfg: Config, seeds):
     per_seed, metrics = [], {s.name: {} for s in cfg.pretraining}
     for s in seeds:
         path = _seed_file(cfg, s)
-        z = load_npz(path, "pre-trained network")
+        z = load_npz(path, "pre-trained network",
+                     "delete it and that seed is pre-trained again")
         per_seed.append(unflatten_params(z, one, where=f"pre-trained network {path}"))
         for stage in cfg.pretraining:
             for k in ("accuracy", "loss", "skills", "iterations"):
@@ -648,13 +656,22 @@ def read_run_config(path: Path) -> tuple[Config, list[int]]:
 
 
 def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> None:
-    """Before any compile: may this run write to ``out``, or resume the run there?"""
+    """Before any compile: may this run write to ``out``, or resume the run there? A
+    ``config.toml`` alone, left by a run that failed before its first checkpoint, holds
+    nothing trained: a new run replaces it."""
     if out.exists() and not out.is_dir():
         raise JcountError(f"--out {out} is a file, not a folder")
+    if (out / "summary.json").exists():
+        advice = ("choose another --out, or delete the folder to run it again" if resume
+                  else "choose another --out (or delete the folder to run it again)")
+        raise JcountError(f"--out {out} already holds a complete run (summary.json); "
+                          f"{advice}")
     if not resume:
         held = [f for f in RUN_FILES if (out / f).exists()]
+        if held == ["config.toml"] and not _run_in_progress(out):
+            return
         if held:
-            raise JcountError(f"--out {out} already holds a run ({', '.join(held)}); "
+            raise JcountError(f"--out {out} holds a run in progress ({', '.join(held)}); "
                               f"pass --resume to continue it, or choose another --out")
         return
     old_cfg, old_seeds = read_run_config(out / "config.toml")
@@ -664,9 +681,16 @@ def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> None:
             diff.append(f"seeds {old_seeds} -> {list(seeds)}")
         raise JcountError(f"--resume: {out}/config.toml is a different run "
                           f"(differs in: {', '.join(diff)})")
-    if (out / "summary.json").exists():
-        raise JcountError(f"--resume: the run in {out} is already complete "
-                          f"(summary.json exists)")
+
+
+def _run_in_progress(out: Path) -> bool:
+    """Whether the run whose ``config.toml`` is in ``out`` has a checkpoint to resume (an
+    unreadable config.toml counts as one: it is not ours to replace)."""
+    try:
+        cfg, seeds = read_run_config(out / "config.toml")
+    except JcountError:
+        return True
+    return _run_dir_checkpoint(out, cfg, seeds)[0].exists()
 
 
 def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
@@ -688,7 +712,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise JcountError(f"--out {out} cannot be made: {e.strerror}") from None
-    if not (out / "config.toml").exists():
+    if not resume:
         with atomic_path(out / "config.toml") as tmp:
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
@@ -724,7 +748,7 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = {"seeds": len(seeds), "seed_list": list(seeds), "scale": cfg.scale,
-               "pretraining_key": cfg.pretraining_key()}
+               "pretraining_key": cfg.pretraining_key(), "commit": code_commit()}
     for s in cfg.pretraining:
         acc = metrics[s.name]["accuracy"]
         summary[s.name] = {
@@ -783,7 +807,7 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
     summary = {
         "study": cfg.study, "seeds": len(seeds), "seed_list": list(seeds),
         "scale": cfg.scale, "iterations": cfg.main.iterations, "length": length,
-        "config_digest": cfg.digest(),
+        "config_digest": cfg.digest(), "commit": code_commit(),
         "final_number_accuracy": _skill_means(end, 0),
         "final_answer_accuracy": _skill_means(end, 1),
         "final_gesture_accuracy": _skill_means(end, 2),

@@ -41,7 +41,7 @@ from jcount import JcountError, network, run, studies
 from jcount import config as config_mod
 from jcount.analysis import mean_ci
 from jcount.config import ACTIVATIONS, Config, NetworkConfig, StageConfig
-from jcount.io import atomic_path, read_toml
+from jcount.io import atomic_path, code_commit, read_json, read_toml
 from jcount.scene import camera
 from jcount.skills import COUNTING, SKILLS
 
@@ -190,9 +190,35 @@ def _base_config(where: str, base, scale: str, path: Path) -> Config:
         _fail(where, f"base: {e}")
 
 
-def load_sweep(path: str | Path) -> Sweep:
+# More points than this is a mistake, not a sweep: each point costs at least a training.
+MAX_POINTS = 10_000
+
+
+def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds: int,
+                     memory_limit: int | None) -> None:
+    """Refuse a grid too large to run from its axes' lengths alone, before its points are
+    built: too many points, or more memory than there is for the points that must share
+    one program (those differing only in traced values: rates, lengths, activations)."""
+    n_points = math.prod(len(v) for v in axes.values())
+    if n_points > MAX_POINTS:
+        _fail(where, f"the grid has {n_points:,} points ({' x '.join(str(len(v)) for v in axes.values())}), "
+                     f"more than {MAX_POINTS:,}: use fewer axes or values")
+    shared = math.prod(len(v) for name, v in axes.items()
+                       if fields[name][2] in _TRACED_STAGE + _ACT_FIELDS)
+    limit = available_bytes() if memory_limit is None else memory_limit
+    need = estimated_bytes(base, shared * n_seeds)
+    if need > limit:
+        _fail(where, f"{shared:,} points share one program (their axes trace rates, "
+                     f"lengths or activations) and with {n_seeds} seeds need about "
+                     f"{need / 2**30:.1f} GB, more than the {limit / 2**30:.1f} GB "
+                     f"available: use fewer seeds or values")
+
+
+def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
     """Read and check a sweep file and build every point's config, before any compile.
-    Errors name the file and the problem."""
+    Errors name the file and the problem; a grid too large is refused from its axes'
+    lengths, before its points are built (``memory_limit``: bytes, default what is
+    available)."""
     path = Path(path)
     where = str(path)
     data = read_toml(path, "sweep file")
@@ -263,6 +289,7 @@ def load_sweep(path: str | Path) -> Sweep:
                                      f"{run_to!r})")
         axes[name], fields[name] = values, (kind, stage, field)
 
+    _check_grid_size(where, base, axes, fields, len(seeds), memory_limit)
     points, configs = [], []
     for combo in itertools.product(*axes.values()):
         point = dict(zip(axes, combo))
@@ -539,7 +566,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
     best point and the figures to ``out``. ``one_by_one``: every point its own program
     (as running them one after another would), for comparison. ``stop_after`` chunks,
     raise ``run.RunInterrupted`` (a test seam)."""
-    sweep = load_sweep(path)
+    sweep = load_sweep(path, memory_limit)
     if one_by_one:
         sweep = sweep._replace(groups=[Group([i], *_group_config(
             [run_config(sweep.configs[i], sweep.stages)])) for i in range(len(sweep.points))])
@@ -558,8 +585,8 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
                                                             f"g{gi}.npz").exists()]
     from tqdm import tqdm
     bar = tqdm(total=total, desc=f"sweep {sweep.name}", unit="run-it", disable=not progress,
-               dynamic_ncols=True, smoothing=0.3)
-    bar.update(sum(group_iterations(sweep, sweep.groups[gi]) for gi in done_groups))
+               dynamic_ncols=True, smoothing=0.3,
+               initial=sum(group_iterations(sweep, sweep.groups[gi]) for gi in done_groups))
     scores = {gi: _read_group(out, sweep, gi)[1] for gi in done_groups}
     groups_run = 0
 
@@ -597,7 +624,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
                "compiles": sum(getattr(f, "_cache_size", lambda: 0)() for f in programs),
                "traced": [sorted(g.traced) for g in sweep.groups],
                "one_by_one": one_by_one, "wall_s": round(time.time() - t0, 1),
-               "runs": len(sweep.points) * len(sweep.seeds)}
+               "runs": len(sweep.points) * len(sweep.seeds), "commit": code_commit()}
     summary["points_x_seeds_per_hour"] = (round(3600 * summary["runs"] / summary["wall_s"], 1)
                                           if not done_groups and summary["wall_s"] else None)
     return write_outputs(out, sweep, table, summary)
@@ -661,7 +688,8 @@ def _write_group(out: Path, sweep: Sweep, gi: int, metrics: dict) -> np.ndarray:
 
 def _read_group(out: Path, sweep: Sweep, gi: int) -> tuple[dict, np.ndarray]:
     path = out / "groups" / f"g{gi}.npz"
-    z = run.load_npz(path, "sweep group results")
+    z = run.load_npz(path, "sweep group results",
+                     "delete it and run the sweep with --resume to redo that group")
     g = sweep.groups[gi]
     if "scores" not in z or z["points"].tolist() != g.points:
         raise JcountError(f"{path} does not hold group {gi}'s points {g.points}; delete it "
@@ -760,12 +788,11 @@ def importance(sweep: Sweep, table: list[dict]) -> dict[str, float]:
 def load_results(out: str | Path) -> tuple[dict, list[dict]]:
     """(summary, table of points) of a finished sweep in ``out``."""
     out = Path(out)
-    try:
-        summary = json.loads((out / "summary.json").read_text())
-        table = json.loads((out / "points.json").read_text())
-    except FileNotFoundError as e:
-        raise JcountError(f"{out} holds no finished sweep ({Path(e.filename).name} is "
-                          f"missing)") from None
+    for name in ("summary.json", "points.json"):
+        if not (out / name).exists():
+            raise JcountError(f"{out} holds no finished sweep ({name} is missing)")
+    summary = read_json(out / "summary.json", "sweep summary")
+    table = read_json(out / "points.json", "sweep table")
     return summary, table
 
 

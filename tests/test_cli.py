@@ -77,7 +77,10 @@ def test_study_refuses_to_overwrite_or_resume_nothing(tmp_path, capsys):
     """Both are caught before anything is compiled or written."""
     (tmp_path / "summary.json").write_text('{"old": "results"}')
     assert cli.main(["study", "1", "--out", str(tmp_path), "--quiet"]) == 2
-    assert "already holds a run" in capsys.readouterr().err
+    assert "already holds a complete run" in capsys.readouterr().err
+    assert cli.main(["study", "1", "--out", str(tmp_path), "--resume", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "complete run" in err and "choose another --out" in err and "pass --resume" not in err
     assert (tmp_path / "summary.json").read_text() == '{"old": "results"}'
     assert cli.main(["study", "1", "--out", str(tmp_path / "new"), "--resume"]) == 2
     assert "nothing to resume" in capsys.readouterr().err

@@ -112,7 +112,7 @@ def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["config.toml"]  # no half-written results
     ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
     assert ckpt.exists()
-    with pytest.raises(JcountError, match="already holds a run"):
+    with pytest.raises(JcountError, match="holds a run in progress.*pass --resume"):
         run.run_study(cfg, [0, 1], tmp_path, progress=False)
     resumed = run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
     a, b = _metrics(out), _metrics(tmp_path)
@@ -122,8 +122,31 @@ def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     drop = lambda s: {k: v for k, v in s.items() if k not in ("wall_s", "peak_rss_gb")}
     assert drop(resumed) == drop(summary)
     assert not ckpt.exists()
-    with pytest.raises(JcountError, match="already complete"):
+    with pytest.raises(JcountError, match="already holds a complete run"):
         run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+
+
+def test_a_run_that_failed_before_training_can_be_rerun(cache, tmp_path, monkeypatch):
+    """A failure before the first checkpoint leaves only config.toml: nothing trained,
+    so a plain rerun may replace it (and one with another config too)."""
+    def boom(*args, **kwargs):
+        raise RuntimeError("out of memory while compiling")
+    cfg = tiny()
+    with monkeypatch.context() as m:
+        m.setattr(run, "pretrain", boom)
+        with pytest.raises(RuntimeError):
+            run.run_study(cfg, [0, 1], tmp_path, progress=False)
+    assert sorted(os.listdir(tmp_path)) == ["config.toml"]
+    run.check_out_dir(tmp_path, cfg, [0, 1], resume=False)
+    other = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, eta_num=0.5))
+    run.check_out_dir(tmp_path, other, [0], resume=False)
+    # with a checkpoint of that run, the folder holds a run in progress
+    ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    ckpt.write_bytes(b"a checkpoint")
+    with pytest.raises(JcountError, match="in progress"):
+        run.check_out_dir(tmp_path, cfg, [0, 1], resume=False)
+    ckpt.unlink()
 
 
 def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
@@ -241,9 +264,10 @@ def test_report_of_a_study(study, tmp_path):
     shutil.copytree(study[0], out)
     path = report.write_report(out)
     text = path.read_text()
-    for part in ("one-way ANOVA over skills 4-6 | F(2, 3) = ", "Tukey HSD: pointing vs puppet",
+    for part in ("one-way ANOVA over skills 4-6 | F(2, 3)", "Tukey HSD: pointing vs puppet",
                  "vs children, puppet", "t(20) = ", "## Length search", "## At L = ",
-                 "![children.png](figures/children.png)"):
+                 "![children.png](figures/children.png)",
+                 f"--scale quick --out {out.parent / 'run-rerun'}`"):
         assert part in text, part
     assert sorted(os.listdir(out / "figures")) == [
         "accuracy_L2.png", "accuracy_L4.png", "children.png", "distance.png",

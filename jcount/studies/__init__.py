@@ -110,17 +110,46 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
     main = dict(data["main"])
     main.setdefault("name", "main")
     quick = _quick(where, data.get("quick", {}), {"main", "lengths"})
+
+    def build(scale, main):
+        d = pretraining_config(scale).to_dict()
+        d.update({k: v for k, v in data.items()
+                  if k not in ("study", "description", "main", "quick", "network")})
+        d["network"].update(data.get("network", {}))
+        d.update(study=number, main=main)
+        try:
+            return from_dict(d)
+        except JcountError as e:
+            raise JcountError(f"{where}: {e}") from None
+
+    # The file's own values are checked as written, at any scale: the quick table
+    # shortens a valid study, it never hides an invalid one.
+    cfg = build("paper", main)
     if check_scale(scale) == "quick":
         main["iterations"] = quick.get("main", main.get("iterations"))
         if "lengths" in main:
             main["lengths"] = quick.get("lengths", main["lengths"])
-    d = pretraining_config(scale).to_dict()
-    d.update({k: v for k, v in data.items()
-              if k not in ("study", "description", "main", "quick", "network")})
-    d["network"].update(data.get("network", {}))
-    d.update(study=number, main=main)
-    cfg = from_dict(d)
+        cfg = build("quick", main)
     return dataclasses.replace(cfg, **overrides) if overrides else cfg
+
+
+def scale_changes(study, scale: str) -> list[str]:
+    """What ``scale`` changes of the study's values as written (its paper scale): one
+    line per changed field, e.g. "main.iterations 2000 -> 800", so that no value a user
+    set is replaced without a word."""
+    if check_scale(scale) == "paper" or "pretraining" in study_file(study)[1]:
+        return []
+    paper, cfg = study_config(study, "paper"), study_config(study, scale)
+    lines = []
+    for a, b in zip(paper.stages, cfg.stages):
+        for f in ("iterations", "lengths"):
+            if getattr(a, f) != getattr(b, f):
+                old, new = getattr(a, f), getattr(b, f)
+                fmt = lambda v: str(list(v)) if isinstance(v, tuple) else str(v)
+                lines.append(f"{a.name}.{f} {fmt(old)} -> {fmt(new)}")
+    if paper.test_batches != cfg.test_batches:
+        lines.append(f"test_batches {paper.test_batches} -> {cfg.test_batches}")
+    return lines
 
 
 def description(study) -> str:

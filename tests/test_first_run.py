@@ -1,0 +1,181 @@
+"""What a new user hits first: the README's commands on a pristine clone, and bad input
+that must be refused (exit 2) or worded honestly, with nothing written or lost."""
+import io
+import os
+import shlex
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jcount import JcountError, analysis, cli, report, run, studies, sweep
+from jcount.io import atomic_path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _readme_commands() -> list[str]:
+    """The indented set-up commands of the README's "Set up on a fresh machine"."""
+    text = (ROOT / "README.md").read_text()
+    part = text.split("## Set up on a fresh machine", 1)[1].split("\n## ", 1)[0]
+    return [line.strip() for line in part.splitlines() if line.startswith("    ")]
+
+
+def test_readme_has_the_two_commands_and_ci_runs_the_second():
+    main, tests = _readme_commands()
+    assert main.startswith("pip install -e . && jcount ")
+    ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines()
+          if line.startswith("pip ")]
+    assert ci == [tests]
+
+
+@pytest.mark.skipif(shutil.which("git") is None or not (ROOT / ".git").exists(),
+                    reason="needs the git repository")
+def test_main_command_on_a_pristine_clone_writes_nowhere_committed(tmp_path):
+    main, _ = _readme_commands()
+    argv = shlex.split(main.split("&&", 1)[1])
+    assert argv[0] == "jcount"
+    args = cli.make_parser().parse_args(argv[1:])       # its arguments parse
+    out = args.out or cli.default_out(args.study, args.scale)
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    listed = subprocess.run(["git", "-C", str(clone), "ls-files", "--", out],
+                            capture_output=True, text=True, check=True).stdout
+    assert listed == "", f"{out} is committed: {listed}"
+    assert not (clone / out).exists()
+    ignored = subprocess.run(["git", "-C", str(clone), "check-ignore", "-q", f"{out}/x"])
+    assert ignored.returncode == 0, f"{out} is not ignored by git: a run could be committed"
+    # the study's own check before any compile accepts the folder
+    cfg = studies.study_config(args.study, args.scale)
+    run.check_out_dir(clone / out, cfg, list(range(args.seeds)), resume=False)
+
+
+def test_quick_scale_never_hides_an_invalid_value(tmp_path, capsys):
+    mine = tmp_path / "mine.toml"
+    text = (ROOT / "jcount" / "studies" / "study2.toml").read_text()
+    mine.write_text(text.replace("iterations = 2000", "iterations = 0"))
+    assert cli.main(["study", str(mine), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "mine.toml" in err and "main (main).iterations" in err and "got 0" in err
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(JcountError, match="iterations"):
+        studies.study_config(mine, "paper")
+
+
+def test_quick_scale_says_what_it_changes(tmp_path):
+    assert studies.scale_changes(2, "quick") == [
+        "gesture_pretraining.iterations 2000 -> 800",
+        "recitation_pretraining.iterations 1000 -> 400",
+        "main.iterations 2000 -> 800", "test_batches 50 -> 20"]
+    assert studies.scale_changes(3, "quick")[2:4] == [
+        "main.iterations 2000 -> 800", "main.lengths [1050, 2000] -> [400, 800]"]
+    assert studies.scale_changes(2, "paper") == []
+    # a file without a [quick] table keeps its own length at the quick scale
+    mine = tmp_path / "mine.toml"
+    mine.write_text('study = 1\n[main]\nskills = ["do_nothing", "count_point"]\n'
+                    'iterations = 300\neta_num = 0.001\neta_gest = 0.002\n')
+    assert studies.study_config(mine, "quick").main.iterations == 300
+    assert "main.iterations" not in " ".join(studies.scale_changes(mine, "quick"))
+
+
+def _copy_run(tmp_path) -> Path:
+    out = tmp_path / "run"
+    out.mkdir()
+    for name in ("config.toml", "metrics.npz"):
+        shutil.copy(ROOT / "results" / "study1" / name, out / name)
+    return out
+
+
+def test_report_of_a_corrupt_summary_or_metrics_is_a_clear_error(tmp_path, capsys):
+    out = _copy_run(tmp_path)
+    (out / "summary.json").write_text('{"study": 1, "seeds": ')
+    assert cli.main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "summary file" in err and "summary.json is not valid JSON" in err
+    assert "Traceback" not in err
+    assert (out / "summary.json").read_text() == '{"study": 1, "seeds": '
+    data = (out / "metrics.npz").read_bytes()
+    (out / "metrics.npz").write_bytes(data[: len(data) // 2])
+    assert cli.main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "metrics file" in err and "cut short" in err and "rerun" in err
+    assert "delete it to start over" not in err
+    assert sorted(os.listdir(out)) == ["config.toml", "metrics.npz", "summary.json"]
+
+
+def test_a_garbage_npz_does_not_quote_numpys_unsafe_advice(tmp_path):
+    pickled = tmp_path / "objects.npz"
+    np.savez(pickled, a=np.array([{"x": 1}], dtype=object))
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_bytes(b"\x93NUMPY garbage")
+    for path in (pickled, garbage):
+        with pytest.raises(JcountError) as e:
+            run.load_npz(path, "checkpoint")
+        text = str(e.value)
+        assert "checkpoint" in text and "delete it to start over" in text
+        assert "pickle" not in text.lower() and "unsafe" not in text.lower()
+
+
+def _sweep_file(tmp_path, axes: str) -> Path:
+    path = tmp_path / "big.toml"
+    path.write_text(f'base = 2\nseeds = 2\nstages = "recitation_pretraining"\n[axes]\n{axes}')
+    return path
+
+
+def test_a_huge_grid_is_refused_before_its_points_are_built(tmp_path, monkeypatch, capsys):
+    build = sweep._build
+
+    def base_only(where, d):
+        assert "[overrides]" in where, "a point was built"
+        return build(where, d)
+    monkeypatch.setattr(sweep, "_build", base_only)
+    values = lambda n, scale: "[" + ", ".join(f"{scale * (i + 1):.6g}" for i in range(n)) + "]"
+    # 10^6 points: over the cap
+    path = _sweep_file(tmp_path, f"gesture_pretraining.eta_gest = {values(100, 1e-4)}\n"
+                                 f"network.hidden3 = {list(range(10, 110))}\n"
+                                 f"network.filters = {list(range(1, 101))}\n")
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "1,000,000 points (100 x 100 x 100)" in err and "more than 10,000" in err
+    # 10^4 points that all share one program: over the memory there is
+    path = _sweep_file(tmp_path, f"gesture_pretraining.eta_gest = {values(100, 1e-4)}\n"
+                                 f"recitation_pretraining.eta_num = {values(100, 1e-4)}\n")
+    with pytest.raises(JcountError, match="10,000 points share one program"):
+        sweep.load_sweep(path, memory_limit=4 << 30)
+    assert sorted(os.listdir(tmp_path)) == ["big.toml"]
+
+
+def test_resumed_progress_bar_rates_only_the_new_iterations():
+    bar = run._progress(1000, "main", True, initial=600)
+    bar.fp = io.StringIO()
+    time.sleep(0.05)
+    bar.update(1)
+    d = bar.format_dict
+    assert d["n"] == 601
+    assert d["rate"] is None or d["rate"] < 100      # 1 iteration in >= 0.05 s, not 601
+    bar.close()
+
+
+def test_degenerate_statistics_are_worded_for_what_they_are():
+    same = [0.5] * 30
+    t = analysis.t_test(same, same)                      # no variance, equal means
+    assert np.isnan(t["p"]) and report._not_significant(t["p"])
+    assert "undefined" in report._fmt_t(t) and "n/a" not in report._fmt_t(t)
+    f = analysis.anova({"a": [0.1] * 30, "b": [0.2] * 30, "c": [0.3] * 30})
+    text = report._fmt_stat("F(2, 87)", f["F"], f["p"], f["df"][1])
+    assert np.isinf(f["F"]) and "inf" in text and "no variance" in text and "p <" not in text
+    one = analysis.anova({"a": [0.1], "b": [0.2], "c": [0.3]})
+    assert "one seed per group" in report._fmt_stat("F(2, 0)", one["F"], one["p"], 0)
+
+
+def test_results_get_the_users_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        with atomic_path(tmp_path / "a.txt") as tmp:
+            tmp.write_text("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
