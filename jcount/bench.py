@@ -25,25 +25,26 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     keys = run.seed_keys(range(n_seeds))
     params = run.init_params(cfg, keys)
     train = run.training_sets(cfg, keys)
-    scene = render.make_scene()
+    scene = render.make_scene(cfg.targets)
     chunk = run.make_chunk(cfg, stage, path, seed_batch)
+    opt_state = run.init_opt_state(cfg, params)
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
     sched = jnp.zeros((2, 3), jnp.float32)
     lengths = jnp.full((n_seeds,), stage.iterations, jnp.int32)
     knobs = run.config_knobs(cfg, n_seeds)
+    call = lambda out, start: chunk(out[0], out[1], scene, train, jnp.int32(start), etas,
+                                    keys.schedule, sched, lengths, knobs)
     t = time.perf_counter()
-    out = chunk(params, scene, train, jnp.int32(0), etas, keys.schedule, sched, lengths, knobs)
+    out = call((params, opt_state), 0)
     jax.block_until_ready(out)
     first = time.perf_counter() - t
     # The first chunk's output params are sharded over the devices, so the second call
     # compiles once more (as in a run); time from the third.
-    out = chunk(out[0], scene, train, jnp.int32(cfg.eval_every), etas, keys.schedule, sched,
-                lengths, knobs)
+    out = call(out, cfg.eval_every)
     jax.block_until_ready(out)
     t = time.perf_counter()
     for r in range(repeats):
-        out = chunk(out[0], scene, train, jnp.int32((r + 2) * cfg.eval_every), etas,
-                    keys.schedule, sched, lengths, knobs)
+        out = call(out, (r + 2) * cfg.eval_every)
     jax.block_until_ready(out)
     return first, (time.perf_counter() - t) / repeats
 
@@ -52,7 +53,7 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     keys = run.seed_keys(range(n_seeds))
     params = run.init_params(cfg, keys)
     tests = run.test_sets(cfg, keys, 0)["all"]
-    scene = render.make_scene()
+    scene = render.make_scene(cfg.targets)
     evaluate = run.make_evaluate(cfg)
     mask = jnp.ones((n_seeds,), bool)
     knobs = run.config_knobs(cfg, n_seeds)

@@ -16,10 +16,13 @@ from pathlib import Path
 
 from jcount import JcountError
 from jcount.scene import camera
+from jcount.scene.postures import TARGET_SCALINGS
 from jcount.skills import SKILLS
 
 ACTIVATIONS = ("relu", "tanh", "sigmoid")
 REDUCTIONS = ("sum", "mean")
+FEEDBACKS = ("closed", "teacher")
+OPTIMIZERS = ("sgd", "adam")
 SCALES = ("quick", "paper")
 
 
@@ -89,6 +92,16 @@ class Config:
     study: int = 0                  # 0: pre-training only
     scale: str = "paper"
     reduction: str = "sum"          # how a batch's per-sequence losses are reduced
+    # The unknowns that calibration sets (SPEC section 5a): the own hand in training's
+    # images ("closed": the posture nearest the last output, as in evaluation; "teacher":
+    # the last step's target), the gesture targets' scaling ("limits" or the postures'
+    # "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one multiplier
+    # of every stage's rates (their ratios stay Table 1's).
+    feedback: str = "closed"
+    targets: str = "limits"
+    optimizer: str = "sgd"
+    momentum: float = 0.0
+    rate_scale: float = 1.0
     eval_every: int = 50            # iterations per jitted chunk and between evaluations
     train_batches: int = 1000
     test_batches: int = 50
@@ -113,7 +126,7 @@ class Config:
         """A digest of everything that decides a seed's pre-trained network."""
         d = self.to_dict()
         keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
-                                  "train_batches", "test_batches")}
+                                  "train_batches", "test_batches") + TRAINING_FIELDS}
         keep["version"] = PRETRAINING_VERSION
         return _digest(keep)
 
@@ -121,8 +134,12 @@ class Config:
         return _digest(self.to_dict())
 
 
-# Bump when a change to the code changes what a pre-trained network is.
-PRETRAINING_VERSION = 3
+# The Config fields of how a network is trained (the calibration's knobs).
+TRAINING_FIELDS = ("feedback", "targets", "optimizer", "momentum", "rate_scale")
+
+# Bump when a change to the code changes what a pre-trained network is (4: the per-step
+# accuracies join the metrics).
+PRETRAINING_VERSION = 4
 
 
 def _digest(obj) -> str:
@@ -183,6 +200,10 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
                                      f"got {stage.iterations}")
     _check_rate(f"{where}.eta_num", stage.eta_num)
     _check_rate(f"{where}.eta_gest", stage.eta_gest)
+    if not stage.train_number and stage.eta_num:
+        _fail(f"{where}.eta_num", f"a stage that does not train the Number layer "
+                                  f"(train_number = false) trains on the gesture loss "
+                                  f"alone: eta_num must be 0, got {stage.eta_num}")
     if stage.schedule is not None:
         if len(stage.schedule) != 2:
             _fail(f"{where}.schedule", "must be two probability triples (start, end)")
@@ -221,6 +242,17 @@ def validate(cfg: Config) -> None:
     _check_int("test_batches", cfg.test_batches, 1, 100_000)
     _check_int("study", cfg.study, 0, 3)
     _check_choice("reduction", cfg.reduction, REDUCTIONS)
+    _check_choice("feedback", cfg.feedback, FEEDBACKS)
+    _check_choice("targets", cfg.targets, TARGET_SCALINGS)
+    _check_choice("optimizer", cfg.optimizer, OPTIMIZERS)
+    _check_rate("momentum", cfg.momentum)
+    if cfg.momentum >= 1:
+        _fail("momentum", f"must be in [0, 1), got {cfg.momentum}")
+    if cfg.momentum and cfg.optimizer != "sgd":
+        _fail("momentum", f"is sgd's; {cfg.optimizer} has its own (got {cfg.momentum})")
+    _check_rate("rate_scale", cfg.rate_scale)
+    if cfg.rate_scale == 0:
+        _fail("rate_scale", "must be > 0 (it multiplies every stage's rates)")
     _check_choice("scale", cfg.scale, SCALES)
     for i, stage in enumerate(cfg.pretraining):
         _check_stage(f"pretraining[{i}] ({stage.name})", stage, cfg.eval_every)

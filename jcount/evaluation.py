@@ -4,7 +4,9 @@ Every test batch holds the 10 layouts (numerosities 1..10) under all 6 skills. P
 and numerosity, three accuracies over the test set's batches:
 - number: the argmax number word matches the target at all 15 steps;
 - final answer: the argmax at the last step matches the last target (n when counting);
-- gesture: the posture nearest the gesture output matches the target at all 15 steps.
+- gesture: the posture nearest the gesture output matches the target at all 15 steps;
+- number_step, gesture_step: the fraction of the 15 steps whose word (posture) is right,
+  what a Keras ``accuracy`` metric reports.
 """
 from __future__ import annotations
 
@@ -17,13 +19,14 @@ from jcount.scene import render
 from jcount.scene.layouts import Layouts
 from jcount.skills import SKILLS, nearest_posture
 
-METRICS = ("number", "final_answer", "gesture")
+METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
 ALL_SKILLS = jnp.arange(len(SKILLS), dtype=jnp.int32)
 
 
 def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layouts,
                   balls: jax.Array | None = None, path: str = "local"):
-    """[6 skills, L layouts, 3 metrics] bool for the layouts [L, 11] under every skill
+    """[6 skills, L layouts, 5 metrics] (1/0, or per step the fraction right) for the
+    layouts [L, 11] under every skill
     (no gradients); ``balls``: their ball images, if rendered already. ``path``: "local"
     keeps only each step's decisions (``network.decisions``); "plain" or "variants" run
     the training path's unroll and read them from its outputs."""
@@ -38,10 +41,12 @@ def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layo
         out = network.unroll(params, net, scene, balls, seqs, path=path)
         said = jnp.argmax(out.logits, axis=-1)                            # [B, 15]
         pointed = nearest_posture(out.gesture, scene.gestures)            # [B, 15]
-    ok = jnp.stack([jnp.all(said == tg.number, axis=1),
-                    said[:, -1] == tg.number[:, -1],
-                    jnp.all(pointed == tg.gesture, axis=1)], axis=-1)     # [B, 3]
-    return ok.reshape(len(SKILLS), layouts.columns.shape[0], len(METRICS))
+    words, points = said == tg.number, pointed == tg.gesture            # [B, 15]
+    ok = jnp.stack([jnp.all(words, axis=1), said[:, -1] == tg.number[:, -1],
+                    jnp.all(points, axis=1), words.mean(axis=1, dtype=jnp.float32),
+                    points.mean(axis=1, dtype=jnp.float32)], axis=-1)     # [B, 5]
+    return ok.astype(jnp.float32).reshape(len(SKILLS), layouts.columns.shape[0],
+                                          len(METRICS))
 
 
 # Test batches evaluated together: one pass over up to this many batches' layouts (each
@@ -64,7 +69,7 @@ def render_test(scene: render.Scene, test: Layouts) -> jax.Array:
 
 def evaluate(params, net: NetworkConfig, scene: render.Scene, test: Layouts,
              images: jax.Array | None = None) -> jax.Array:
-    """Accuracies [6 skills, 10 numerosities, 3 metrics] over a test set [n, 10, 11];
+    """Accuracies [6 skills, 10 numerosities, 5 metrics] over a test set [n, 10, 11];
     ``images``: its ``render_test`` (else rendered here)."""
     n, per = test.columns.shape[:2]
     if images is None:

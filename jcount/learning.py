@@ -1,5 +1,5 @@
 """Learning (paper, "Pre-training sessions"; SPEC section 5): losses, the stage's trainable
-mask and plain SGD written by hand.
+mask and the optimizers (SGD, Adam) written by hand.
 
 Per sequence, the number loss is the cross-entropy summed over the 15 steps and the
 gesture loss the squared error summed over steps and the 7 joints; a batch sums (or
@@ -61,36 +61,106 @@ def sequence_losses(out: network.Outputs, tg: Targets, scene: render.Scene):
 
 
 def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
-           reduction: str = "sum", path: str = "local") -> tuple[Losses, network.Outputs]:
+           reduction: str = "sum", path: str = "local", feedback: str = "closed"
+           ) -> tuple[Losses, network.Outputs]:
     seqs = sequences(batch)
     out = network.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
-                         path=path)
+                         path=path, feedback=feedback)
     ce, sse = sequence_losses(out, seqs.targets, scene)
     reduce = jnp.sum if reduction == "sum" else jnp.mean
     return Losses(reduce(ce), reduce(sse)), out
 
 
-def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,
-             *, train_number: bool = True, reduction: str = "sum", path: str = "local",
-             grad_mask: dict | None = None):
-    """One SGD update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, losses).
+# The optimizers (SPEC section 5), written by hand. A state is a dict of parameter-shaped
+# trees (and Adam's step count), empty for plain SGD; each stage starts from a fresh one.
+# - sgd: params -= eta_num * g_num + eta_gest * g_gest (one backward pass of the rates'
+#   weighted sum); with momentum mu, that step is the velocity v = mu * v + step.
+# - adam: one Adam per loss, Keras' defaults and form (alpha_t = eta sqrt(1 - b2^t) /
+#   (1 - b1^t), step m / (sqrt(v) + eps)): params -= eta_num * adam_num(g_num) + eta_gest *
+#   adam_gest(g_gest), so each rate scales a step of its own loss's size, whatever the
+#   other loss's gradient scale.
+ADAM = (0.9, 0.999, 1e-7)   # Keras: beta_1, beta_2, epsilon
 
-    With ``train_number`` False (gesture pre-training) the Number output layer is not
-    touched at all, so it stays bitwise unchanged. ``grad_mask`` ({layer: {leaf: 0/1}},
-    ``network.width_mask``): a padded network's padding is not updated."""
-    def objective(p):
-        ls, _ = losses(p, net, scene, batch, reduction, path)
-        return etas[0] * ls.number + etas[1] * ls.gesture, ls
 
-    grads, ls = jax.grad(objective, has_aux=True)(params)
+def init_opt_state(params, optimizer: str = "sgd", momentum: float = 0.0) -> dict:
+    """A fresh optimizer state for one run's ``params`` (``jax.vmap`` it for many)."""
+    zeros = lambda: jax.tree.map(jnp.zeros_like, params)
+    if optimizer == "adam":
+        return {"number": {"m": zeros(), "v": zeros()},
+                "gesture": {"m": zeros(), "v": zeros()},
+                "step": jnp.zeros((), jnp.int32)}
+    if momentum:
+        return {"velocity": zeros()}
+    return {}
+
+
+def _adam_direction(state: dict, g, t):
+    """One Adam moment update of ``state`` ({"m", "v"}) by gradient ``g`` at step t (1, 2,
+    ...): (the direction alpha_t / eta, the new state)."""
+    b1, b2, eps = ADAM
+    m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, state["m"], g)
+    v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, state["v"], g)
+    t = t.astype(jnp.float32)
+    scale = jnp.sqrt(1 - b2 ** t) / (1 - b1 ** t)
+    step = jax.tree.map(lambda m, v: scale * m / (jnp.sqrt(v) + eps), m, v)
+    return step, {"m": m, "v": v}
+
+
+def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
+               batch: Batch, etas: jax.Array, *, train_number: bool = True,
+               reduction: str = "sum", path: str = "local", grad_mask: dict | None = None,
+               optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed"):
+    """One update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, opt_state,
+    losses).
+
+    With ``train_number`` False (gesture pre-training) only the gesture loss trains, and
+    the Number output layer is not touched at all, so it stays bitwise unchanged (such a
+    stage has no number rate: config checks eta_num = 0). ``grad_mask`` ({layer: {leaf:
+    0/1}}, ``network.width_mask``): a padded network's padding is not updated."""
+    loss = lambda p: losses(p, net, scene, batch, reduction, path, feedback)[0]
+    if optimizer == "adam":
+        t = opt_state["step"] + 1
+        if train_number:
+            ls, pull = jax.vjp(loss, params)
+            one = jnp.ones((), ls.number.dtype)
+            g_num, = pull(Losses(one, jnp.zeros_like(one)))
+            g_ges, = pull(Losses(jnp.zeros_like(one), one))
+            d_num, s_num = _adam_direction(opt_state["number"], g_num, t)
+        else:
+            def gesture(p):
+                ls = loss(p)
+                return ls.gesture, ls
+            g_ges, ls = jax.grad(gesture, has_aux=True)(params)
+            s_num = opt_state["number"]
+        d_ges, s_ges = _adam_direction(opt_state["gesture"], g_ges, t)
+        step = (jax.tree.map(lambda a, b: etas[0] * a + etas[1] * b, d_num, d_ges)
+                if train_number else jax.tree.map(lambda b: etas[1] * b, d_ges))
+        new_state = {"number": s_num, "gesture": s_ges, "step": t}
+    else:
+        def objective(p):
+            ls = loss(p)
+            total = etas[1] * ls.gesture
+            return (total + etas[0] * ls.number if train_number else total), ls
+        step, ls = jax.grad(objective, has_aux=True)(params)
+        new_state = {}
+        if momentum:
+            step = jax.tree.map(lambda v, g: momentum * v + g, opt_state["velocity"], step)
+            new_state = {"velocity": step}
     new = {}
     for layer, leaves in params.items():
         if not train_number and layer in NUMBER_LAYERS:
             new[layer] = leaves
         else:
-            g = grads[layer]
+            d = step[layer]
             if grad_mask is not None and layer in grad_mask:
-                g = {k: v * grad_mask[layer][k] if k in grad_mask[layer] else v
-                     for k, v in g.items()}
-            new[layer] = jax.tree.map(lambda p, g: p - g, leaves, g)
+                d = {k: v * grad_mask[layer][k] if k in grad_mask[layer] else v
+                     for k, v in d.items()}
+            new[layer] = jax.tree.map(lambda p, d: p - d, leaves, d)
+    return new, new_state, ls
+
+
+def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,
+             **kwargs):
+    """One plain SGD update (``train_step`` with no state): (params, losses)."""
+    new, _, ls = train_step(params, {}, net, scene, batch, etas, **kwargs)
     return new, ls

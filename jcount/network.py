@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount.config import ACTIVATIONS, NetworkConfig
+from jcount.config import ACTIVATIONS, FEEDBACKS, NetworkConfig
 from jcount.scene import postures, render
 from jcount.skills import MAX_WORD, Targets, nearest_posture
 
@@ -636,14 +636,33 @@ def _closed_loop_bwd(activation, res, cts):
 closed_loop.defvjp(_closed_loop_fwd, _closed_loop_bwd)
 
 
+def teacher_forced(tg: Targets) -> Targets:
+    """The targets with the own hand given, not chosen (SPEC section 3, training's
+    ``feedback = "teacher"``): at step t the image shows the hand of step t-1's *target*
+    posture (none at t = 0, nor at base), as a pipeline that pre-renders the sequences
+    would. Every step's hand is then known before the scan: it is carried in
+    ``puppet_hand`` with ``own_hand`` off, so the loop only reads it."""
+    prev = jnp.concatenate([jnp.full_like(tg.gesture[:, :1], render.NO_HAND),
+                            tg.gesture[:, :-1]], axis=1)                   # [B, 15]
+    hands = jnp.where(tg.own_hand[:, None], prev, tg.puppet_hand)
+    return tg._replace(puppet_hand=hands.astype(jnp.int32),
+                       own_hand=jnp.zeros_like(tg.own_hand))
+
+
 def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
-           seqs: Sequences, *, path: str = "local") -> Outputs:
+           seqs: Sequences, *, path: str = "local", feedback: str = "closed") -> Outputs:
     """Run the 15 steps for every sequence. ``balls`` [L, H, W]: the layouts' ball images.
 
     ``path``: "local" or "variants" encode each layout's 24 frames once, outside the scan
-    (``encode_variants``); "plain" composes and encodes every step's image inside it."""
+    (``encode_variants``); "plain" composes and encodes every step's image inside it.
+    ``feedback``: the own hand is that of the posture nearest the last gesture output
+    ("closed", always in evaluation) or of the last step's target ("teacher")."""
     if path not in PATHS:
         raise ValueError(f"unknown path {path!r}; known: {PATHS}")
+    if feedback not in FEEDBACKS:
+        raise ValueError(f"unknown feedback {feedback!r}; known: {FEEDBACKS}")
+    if feedback == "teacher":
+        seqs = seqs._replace(targets=teacher_forced(seqs.targets))
     tg = seqs.targets
     batch = seqs.layout.shape[0]
     if path != "plain":

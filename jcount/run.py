@@ -36,7 +36,7 @@ from jcount.scene.layouts import Layouts
 from jcount.skills import COUNTING, SKILLS, skill_id
 
 TEST_SETS = tuple(layouts.ROW_SETS)          # ("all", "close", "far")
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2   # 2: the optimizer's state
 
 
 class RunInterrupted(Exception):
@@ -154,7 +154,8 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
     if stage.lengths:
         traced = traced | {"lengths"}
     cfg = Config(network=_program_network(cfg.network, traced), reduction=cfg.reduction,
-                 eval_every=cfg.eval_every, train_batches=cfg.train_batches)
+                 eval_every=cfg.eval_every, train_batches=cfg.train_batches,
+                 feedback=cfg.feedback, optimizer=cfg.optimizer, momentum=cfg.momentum)
     stage = dataclasses.replace(stage, name="", iterations=cfg.eval_every, eta_num=0.0,
                                 eta_gest=0.0, lengths=())
     return _make_chunk(cfg, stage, path, batch, frozenset(traced))
@@ -163,56 +164,64 @@ def make_chunk(cfg: Config, stage: StageConfig, path: str = "local",
 @functools.lru_cache(maxsize=32)
 def _make_chunk(cfg: Config, stage: StageConfig, path: str, batch: int | None,
                 traced: frozenset):
-    """A jitted program: ``eval_every`` SGD iterations of ``stage`` for all runs (a run is
-    a seed, or a seed and a length in a length search, or a sweep's grid point and seed;
-    ``batch``: how the run axis is batched, see ``over_seeds``). ``traced``: which of
-    ``TRACED`` the runs' ``Knobs`` and lengths set (a sweep group); else the config's.
+    """A jitted program: ``eval_every`` training iterations of ``stage`` for all runs (a
+    run is a seed, or a seed and a length in a length search, or a sweep's grid point and
+    seed; ``batch``: how the run axis is batched, see ``over_seeds``). ``traced``: which
+    of ``TRACED`` the runs' ``Knobs`` and lengths set (a sweep group); else the config's.
 
-    Returns ``chunk(params, scene, train, start, etas, schedule_keys, schedule, lengths,
-    knobs)`` -> ``(params, losses [R, n, 2], skills [R, n, n_sub])``. A run past its own
-    length (with ``stage.lengths`` or traced lengths) stays as it is (losses NaN, skills
-    -1); with ``lax.map`` over the runs its iterations are skipped, not computed."""
+    Returns ``chunk(params, opt_state, scene, train, start, etas, schedule_keys,
+    schedule, lengths, knobs)`` -> ``(params, opt_state, losses [R, n, 2], skills [R, n,
+    n_sub])``. A run past its own length (with ``stage.lengths`` or traced lengths) stays
+    as it is (losses NaN, skills -1); with ``lax.map`` over the runs its iterations are
+    skipped, not computed."""
     net, n_train = cfg.network, cfg.train_batches
     fixed = jnp.asarray([skill_id(s) for s in stage.skills], jnp.int32)
     per_run_lengths = "lengths" in traced
 
-    def one_run(params, scene, train, start, etas, key, schedule, length, knobs):
+    def one_run(state, scene, train, start, etas, key, schedule, length, knobs):
         run_net, mask = _run_network(net, knobs, traced)
 
-        def step(params, it):
+        def step(state, it):
+            params, opt_state = state
             b = it % n_train
             lay = Layouts(train.columns[b], train.keys[b])
             skills = fixed
             if stage.schedule is not None:
                 drawn = draw_counting_skill(key, schedule, it, length)
                 skills = jnp.concatenate([fixed, drawn[None]])
-            params, ls = learning.sgd_step(
-                params, run_net, scene, learning.Batch(lay, skills), etas,
+            params, opt_state, ls = learning.train_step(
+                params, opt_state, run_net, scene, learning.Batch(lay, skills), etas,
                 train_number=stage.train_number, reduction=cfg.reduction, path=path,
-                grad_mask=mask)
-            return params, (jnp.stack([ls.number, ls.gesture]), skills)
+                grad_mask=mask, optimizer=cfg.optimizer, momentum=cfg.momentum,
+                feedback=cfg.feedback)
+            return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
-        def frozen(params, it):
-            return params, (jnp.full((2,), jnp.nan, jnp.float32),
-                            jnp.full((stage.n_sub_batches,), -1, jnp.int32))
+        def frozen(state, it):
+            return state, (jnp.full((2,), jnp.nan, jnp.float32),
+                           jnp.full((stage.n_sub_batches,), -1, jnp.int32))
 
-        def body(params, i):
+        def body(state, i):
             it = start + i
             if not per_run_lengths:
-                return step(params, it)
-            return jax.lax.cond(it < length, step, frozen, params, it)
-        return jax.lax.scan(body, params, jnp.arange(cfg.eval_every))
+                return step(state, it)
+            return jax.lax.cond(it < length, step, frozen, state, it)
+        return jax.lax.scan(body, state, jnp.arange(cfg.eval_every))
 
-    def chunk(params, scene, train, start, etas, keys, schedule, lengths, knobs):
+    def chunk(params, opt_state, scene, train, start, etas, keys, schedule, lengths, knobs):
         def per_run(xs, shared):
-            p, tr, eta, key, length, kn = xs
+            p, o, tr, eta, key, length, kn = xs
             scene, start, schedule = shared
-            return one_run(p, scene, tr, start, eta, key, schedule, length, kn)
-        params, (ls, skills) = over_seeds(per_run,
-                                          (params, train, etas, keys, lengths, knobs),
-                                          (scene, start, schedule), batch)
-        return params, ls, skills
+            return one_run((p, o), scene, tr, start, eta, key, schedule, length, kn)
+        (params, opt_state), (ls, skills) = over_seeds(
+            per_run, (params, opt_state, train, etas, keys, lengths, knobs),
+            (scene, start, schedule), batch)
+        return params, opt_state, ls, skills
     return jax.jit(chunk)
+
+
+def init_opt_state(cfg: Config, params):
+    """A fresh optimizer state for every run of ``params`` (leading run axis)."""
+    return jax.vmap(lambda p: learning.init_opt_state(p, cfg.optimizer, cfg.momentum))(params)
 
 
 def make_evaluate(cfg: Config, batch: int | None = None, traced: frozenset = frozenset()):
@@ -223,7 +232,7 @@ def make_evaluate(cfg: Config, batch: int | None = None, traced: frozenset = fro
 
 @functools.lru_cache(maxsize=32)
 def _make_evaluate(net, batch: int | None, traced: frozenset):
-    """A jitted program: accuracies [R, 6, 10, 3] of all runs on a test set, from its
+    """A jitted program: accuracies [R, 6, 10, 5] of all runs on a test set, from its
     layouts and its rendered images (``render_tests``); a run whose ``mask`` is False is
     not evaluated (NaN)."""
 
@@ -277,6 +286,8 @@ def place_runs(tree):
     """Put arrays with a leading run axis where ``over_seeds`` leaves its outputs (one
     contiguous shard per device), so that a program's first call sees the same input
     layout as the later ones and compiles once, not twice."""
+    if not jax.tree.leaves(tree):            # e.g. plain SGD's empty state
+        return tree
     n = jax.tree.leaves(tree)[0].shape[0]
     mesh, n_dev = _seed_mesh(n)
     if n_dev <= 1 or n % n_dev:
@@ -382,15 +393,27 @@ def param_shapes(cfg: Config, n_seeds: int):
     return jax.eval_shape(jax.vmap(lambda k: network.init_params(k, cfg.network)), keys)
 
 
+def opt_state_shapes(cfg: Config, n_seeds: int):
+    """The optimizer state's shapes for ``n_seeds`` runs, without computing it."""
+    return jax.eval_shape(lambda p: init_opt_state(cfg, p), param_shapes(cfg, n_seeds))
+
+
+def _tree_key(prefix: str, path) -> str:
+    return "/".join([prefix] + [str(getattr(k, "key", k)) for k in path])
+
+
 class Checkpoint(NamedTuple):
     stage: int                          # index into the job's stages
     chunks: int                         # chunks of that stage done
     params: dict
     metrics: dict[str, dict[str, np.ndarray]]
+    opt_state: dict = {}                # the optimizer's state within the stage
 
 
 def write_checkpoint(path: Path, digest: str, seeds, ckpt: Checkpoint) -> None:
     arrays = flatten_params(ckpt.params)
+    arrays.update({_tree_key("opt", p): np.asarray(a)
+                   for p, a in jax.tree_util.tree_flatten_with_path(ckpt.opt_state)[0]})
     for stage, m in ckpt.metrics.items():
         arrays.update({f"metrics/{stage}/{k}": v for k, v in m.items()})
     arrays.update(format=np.int64(CHECKPOINT_FORMAT), digest=np.str_(digest),
@@ -421,6 +444,17 @@ def read_checkpoint(path: Path, digest: str, seeds, cfg: Config, stages) -> Chec
         raise JcountError(f"{where} is at an impossible position (stage {stage}, "
                           f"chunk {chunks})")
     params = unflatten_params(z, param_shapes(cfg, len(seeds)), where=where)
+
+    def opt_leaf(p, ref):
+        key = _tree_key("opt", p)
+        if key not in z:
+            raise JcountError(f"{where} lacks {key} (the {cfg.optimizer} optimizer's "
+                              f"state)")
+        if z[key].shape != ref.shape or z[key].dtype != ref.dtype:
+            raise JcountError(f"{where}: {key} has shape {z[key].shape} {z[key].dtype}, "
+                              f"expected {ref.shape} {ref.dtype}")
+        return jnp.asarray(z[key])
+    opt_state = jax.tree_util.tree_map_with_path(opt_leaf, opt_state_shapes(cfg, len(seeds)))
     metrics = {}
     for s in stages:
         ref = empty_metrics(cfg, s, len(seeds))
@@ -432,7 +466,7 @@ def read_checkpoint(path: Path, digest: str, seeds, cfg: Config, stages) -> Chec
                 raise JcountError(f"{where}: metrics/{s.name}/{k} has shape {v.shape}, "
                                   f"expected {ref[k].shape}")
         metrics[s.name] = got
-    return Checkpoint(stage, chunks, params, metrics)
+    return Checkpoint(stage, chunks, params, metrics, opt_state)
 
 
 # ---------------------------------------------------------------------------------------
@@ -487,6 +521,11 @@ class RunPlan(NamedTuple):
     traced: frozenset                # which of TRACED vary
 
 
+def stage_etas(cfg: Config, stage: StageConfig) -> tuple[float, float]:
+    """The stage's (eta_num, eta_gest), times the config's one multiplier of all rates."""
+    return stage.eta_num * cfg.rate_scale, stage.eta_gest * cfg.rate_scale
+
+
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, path: str = "local",
@@ -496,11 +535,12 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
     ``plan``: per-run rates, lengths and network settings (a sweep group).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
-    ``render.make_scene()`` (an experiment's other gesture targets). Returns ``(params,
-    metrics)``, metrics per stage name."""
+    ``render.make_scene(cfg.targets)`` (an experiment's other gesture targets). Each
+    stage starts with a fresh optimizer state. Returns ``(params, metrics)``, metrics per
+    stage name."""
     keys = seed_keys(seeds)
     n = len(seeds)
-    scene = render.make_scene() if scene is None else scene
+    scene = render.make_scene(cfg.targets) if scene is None else scene
     train = training_sets(cfg, keys)
     seed_batch = SEED_BATCH if seed_batch is None else seed_batch
     traced = plan.traced if plan else frozenset()
@@ -527,12 +567,14 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 etas = jnp.asarray(plan.etas[stage.name], jnp.float32)
                 lengths = np.asarray(plan.lengths[stage.name], np.int64)
             else:
-                etas = jnp.broadcast_to(
-                    jnp.asarray([stage.eta_num, stage.eta_gest], jnp.float32), (n, 2))
+                etas = jnp.broadcast_to(jnp.asarray(stage_etas(cfg, stage), jnp.float32),
+                                        (n, 2))
                 lengths = run_lengths(stage, n)
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None
                                    else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
             start_chunk = first_chunk if si == first_stage else 0
+            opt_state = (resume.opt_state if resume and si == first_stage and start_chunk
+                         else place_runs(init_opt_state(cfg, params)))
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
@@ -542,16 +584,16 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
-                params, ls, skills = chunk(params, scene, train, jnp.int32(start), etas,
-                                           keys.schedule, schedule,
-                                           jnp.asarray(lengths, jnp.int32), knobs)
+                params, opt_state, ls, skills = chunk(
+                    params, opt_state, scene, train, jnp.int32(start), etas, keys.schedule,
+                    schedule, jnp.asarray(lengths, jnp.int32), knobs)
                 sl = slice(start, start + cfg.eval_every)
                 m["loss"][:, sl] = np.asarray(ls)
                 m["skills"][:, sl] = np.asarray(skills)
                 _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
                                 cfg.eval_every, knobs)
                 write_checkpoint(ckpt_path, digest, seeds,
-                                 Checkpoint(si, c + 1, params, metrics))
+                                 Checkpoint(si, c + 1, params, metrics, opt_state))
                 bar.update(cfg.eval_every)
                 bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
                 if on_chunk is not None:

@@ -56,6 +56,8 @@ class Score(NamedTuple):
     skills: tuple[str, ...] = ()
     metric: int = 0                 # index into evaluation.METRICS
     loss: int | None = None         # 0: number, 1: gesture (a loss score)
+    stage: int = -1                 # which stage run: -1 the last, 0 the first
+    lowest_of: tuple[str, ...] = () # the lowest of these scores (per run)
 
     @property
     def higher_is_better(self) -> bool:
@@ -68,13 +70,26 @@ SCORES = {
     "counting": Score("mean counting accuracy (skills 4-6)", COUNTING, 0),
     "gesture_loss": Score("gesture training loss", loss=1),
     "number_loss": Score("number training loss", loss=0),
+    "pointing_first": Score("pointing gesture accuracy after the first stage",
+                            ("pointing",), 2, stage=0),
+    "do_nothing": Score("do-nothing number accuracy", ("do_nothing",), 0),
+    "do_nothing_gesture": Score("do-nothing gesture accuracy", ("do_nothing",), 2),
+    "pointing_step": Score("pointing per-step gesture accuracy", ("pointing",), 4),
+    "recitation_step": Score("recitation per-step number accuracy", ("recitation",), 3),
+    # SPEC 5a: the paper's statements about its pre-training, as one number per run
+    "precondition": Score("the pre-training's precondition: the lowest of pointing after "
+                          "the first stage and pointing, recitation and do-nothing "
+                          "(number and gesture) after the last",
+                          lowest_of=("pointing_first", "pointing", "recitation",
+                                     "do_nothing", "do_nothing_gesture")),
 }
 
 _SWEEP_KEYS = {"description", "base", "scale", "seeds", "stages", "score", "pad",
                "overrides", "axes"}
 _NETWORK_FIELDS = {f.name for f in dataclasses.fields(NetworkConfig)}
 _STAGE_FIELDS = {f.name for f in dataclasses.fields(StageConfig)} - {"name"}
-_TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches"}
+_TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches",
+               *config_mod.TRAINING_FIELDS}
 _TRACED_STAGE = ("eta_num", "eta_gest", "iterations")
 _ACT_FIELDS = ("conv_activation", "hidden3_activation", "hidden4_activation")
 
@@ -204,7 +219,7 @@ def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds
         _fail(where, f"the grid has {n_points:,} points ({' x '.join(str(len(v)) for v in axes.values())}), "
                      f"more than {MAX_POINTS:,}: use fewer axes or values")
     shared = math.prod(len(v) for name, v in axes.items()
-                       if fields[name][2] in _TRACED_STAGE + _ACT_FIELDS)
+                       if fields[name][2] in _TRACED_STAGE + _ACT_FIELDS + ("rate_scale",))
     limit = available_bytes() if memory_limit is None else memory_limit
     need = estimated_bytes(base, shared * n_seeds)
     if need > limit:
@@ -335,6 +350,7 @@ def _shape_key(cfg: Config, widths: bool) -> str:
             s.pop(f)
     d.pop("study")
     d.pop("scale")
+    d.pop("rate_scale")         # traced: it multiplies the rates
     return json.dumps(d, sort_keys=True, default=list)
 
 
@@ -460,7 +476,7 @@ def _plan(sweep: Sweep, g: Group) -> run.RunPlan:
     rep = lambda rows: np.repeat(np.asarray(rows), n, axis=0)
     etas, lengths = {}, {}
     for si, stage in enumerate(g.config.stages):
-        etas[stage.name] = rep([[c.stages[si].eta_num, c.stages[si].eta_gest] for c in cfgs])
+        etas[stage.name] = rep([run.stage_etas(c, c.stages[si]) for c in cfgs])
         lengths[stage.name] = rep([c.stages[si].iterations for c in cfgs])
     acts = rep([[ACTIVATIONS.index(getattr(c.network, f)) for f in _ACT_FIELDS]
                 for c in cfgs])
@@ -483,11 +499,16 @@ def _init(sweep: Sweep, g: Group):
     return jax.tree.map(lambda *a: jnp.concatenate(a), *per_point)
 
 
-def point_scores(metrics: dict, stage: str, lengths: np.ndarray, eval_every: int,
-                 score: str) -> np.ndarray:
-    """[runs] the score of every run at its own end of ``stage`` (``Score``)."""
+def point_scores(metrics: dict, stages: list[str], eval_every: int, score: str
+                 ) -> np.ndarray:
+    """[runs] the score of every run at its own end of the stage it reads (``Score``;
+    ``stages``: the names of the stages run, in order)."""
     sc = SCORES[score]
-    lengths = np.asarray(lengths)
+    if sc.lowest_of:
+        return np.min([point_scores(metrics, stages, eval_every, name)
+                       for name in sc.lowest_of], axis=0)
+    stage = stages[sc.stage]
+    lengths = np.asarray(metrics[stage]["lengths"])
     if sc.loss is not None:
         loss = metrics[stage]["loss"][..., sc.loss]          # [R, iterations]
         return np.asarray([loss[r, L - eval_every:L].mean() for r, L in enumerate(lengths)])
@@ -673,14 +694,13 @@ def _check_out(out: Path, sweep: Sweep, resume: bool) -> None:
 def _write_group(out: Path, sweep: Sweep, gi: int, metrics: dict) -> np.ndarray:
     """Save a finished group's metrics and return its scores [points, seeds]."""
     g = sweep.groups[gi]
-    last = g.config.stages[-1]
-    lengths = metrics[last.name]["lengths"]
-    sc = point_scores(metrics, last.name, lengths, g.config.eval_every, sweep.score)
+    stages = [s.name for s in g.config.stages]
+    sc = point_scores(metrics, stages, g.config.eval_every, sweep.score)
     arrays = {f"{stage}/{k}": v for stage, m in metrics.items() for k, v in m.items()}
     arrays.update(points=np.asarray(g.points, np.int64),
                   seeds=np.asarray(sweep.seeds, np.int64), scores=sc.astype(np.float64),
-                  **{f"score/{name}": point_scores(metrics, last.name, lengths,
-                                                   g.config.eval_every, name)
+                  **{f"score/{name}": point_scores(metrics, stages, g.config.eval_every,
+                                                   name)
                      for name in SCORES})
     run.save_npz(out / "groups" / f"g{gi}.npz", arrays)
     return sc.reshape(len(g.points), len(sweep.seeds))

@@ -53,7 +53,7 @@ def test_study_writes_its_files_and_summary(study):
     assert summary["peak_rss_gb"] > 0 and summary["devices"] == len(jax.devices())
     m = _metrics(out)
     acc = m["main/accuracy"]                       # [run, point, set, skill, n, metric]
-    assert acc.shape == (4, 3, 3, 6, 10, 3)
+    assert acc.shape == (4, 3, 3, 6, 10, 5)
     assert m["main/iterations"].tolist() == [0, 2, 4]
     assert m["main/lengths"].tolist() == [2, 4, 2, 4]
     short, long = [0, 2], [1, 3]

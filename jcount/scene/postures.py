@@ -127,9 +127,21 @@ def posture_table() -> np.ndarray:
     return table
 
 
-def gesture_targets() -> np.ndarray:
-    """The 12 postures scaled to [0, 1] by the joint limits [12, 7] (gesture targets)."""
-    return kinematics.scale_to_unit(posture_table()).astype(np.float32)
+TARGET_SCALINGS = ("limits", "range")
+
+
+def gesture_targets(scaling: str = "limits") -> np.ndarray:
+    """The gesture targets [12, 7]: the 12 postures' angles scaled per joint onto [0, 1],
+    by the joint limits ("limits") or by the postures' own range ("range": a min-max
+    normalisation of the collected angles, which spreads neighbouring columns 2-3x
+    further apart; SPEC section 2, chosen by calibration)."""
+    deg = posture_table()
+    if scaling == "limits":
+        return kinematics.scale_to_unit(deg).astype(np.float32)
+    if scaling == "range":
+        low, high = deg.min(0), deg.max(0)
+        return ((deg - low) / (high - low)).astype(np.float32)
+    raise ValueError(f"unknown target scaling {scaling!r}; known: {TARGET_SCALINGS}")
 
 
 def main() -> None:

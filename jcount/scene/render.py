@@ -124,13 +124,14 @@ def trigger_line() -> np.ndarray:
 
 
 @functools.cache
-def _scene_numpy() -> tuple[np.ndarray, ...]:
-    return ball_sprites(), hand_images(), trigger_line(), postures.gesture_targets()
+def _scene_numpy(targets: str = "limits") -> tuple[np.ndarray, ...]:
+    return ball_sprites(), hand_images(), trigger_line(), postures.gesture_targets(targets)
 
 
-def make_scene() -> Scene:
-    """The scene banks as device arrays."""
-    return Scene(*(jnp.asarray(a) for a in _scene_numpy()))
+def make_scene(targets: str = "limits") -> Scene:
+    """The scene banks as device arrays; ``targets``: how the gesture targets are scaled
+    (``postures.gesture_targets``)."""
+    return Scene(*(jnp.asarray(a) for a in _scene_numpy(targets)))
 
 
 def render_balls(scene: Scene, layout: jax.Array, key: jax.Array) -> jax.Array:

@@ -1,0 +1,194 @@
+"""The unknowns that calibration sets (SPEC section 5a): training's hand feedback, the
+gesture targets' scaling, the optimizers, the rate multiplier; each checked by hand, and
+the fast path against the plain one."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jcount import JcountError, learning, network, run
+from jcount.config import Config, NetworkConfig
+from jcount.scene import layouts, postures, render
+from jcount.skills import SKILLS
+
+SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return render.make_scene()
+
+
+def _batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
+    data = layouts.dataset(jax.random.key(key), 1)
+    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
+                          jnp.asarray(skills, jnp.int32))
+
+
+def _lively(params):
+    p = dict(params)
+    p["hidden4"] = dict(params["hidden4"], w=params["hidden4"]["w"] * 10,
+                        u=params["hidden4"]["u"] * 10)
+    p["gesture"] = dict(params["gesture"], w=params["gesture"]["w"] * 30)
+    return p
+
+
+def test_teacher_forcing_shows_the_last_targets_hand(scene):
+    batch = _batch()
+    seqs = learning.sequences(batch)
+    params = _lively(network.init_params(jax.random.key(3), SMALL))
+    balls = learning.ball_images(scene, batch.layouts)
+    out = network.unroll(params, SMALL, scene, balls, seqs, feedback="teacher")
+    tg = seqs.targets
+    hand, gesture, own = np.asarray(out.hand), np.asarray(tg.gesture), np.asarray(tg.own_hand)
+    assert np.all(hand[own, 0] == render.NO_HAND)
+    np.testing.assert_array_equal(hand[own, 1:], gesture[own, :-1])
+    np.testing.assert_array_equal(hand[~own], np.asarray(tg.puppet_hand)[~own])
+    # a pointing sequence of n balls: hands at c_1..c_n from t = 1, then none
+    i = SKILLS.index("pointing") * 10 + 3                  # 4 balls
+    cols = np.flatnonzero(np.asarray(batch.layouts.columns[3]) >= 0)
+    assert hand[i].tolist() == [11, *cols.tolist(), *[11] * (14 - len(cols))]
+    # closed feedback draws another hand for this network
+    closed = network.unroll(params, SMALL, scene, balls, seqs)
+    assert not np.array_equal(np.asarray(closed.hand), hand)
+
+
+@pytest.mark.parametrize("path", ["local", "variants"])
+def test_teacher_forced_fast_paths_equal_plain(scene, path):
+    params = _lively(network.init_params(jax.random.key(5), SMALL))
+    batch = _batch(key=7)
+
+    def grads(path):
+        def f(p):
+            ls, out = learning.losses(p, SMALL, scene, batch, "sum", path, "teacher")
+            return ls.number + 2.0 * ls.gesture, (ls, out)
+        return jax.jit(jax.grad(f, has_aux=True))(params)
+
+    (g_fast, (l_fast, o_fast)), (g_plain, (l_plain, o_plain)) = grads(path), grads("plain")
+    np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
+    np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
+    np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_plain)):
+        scale = float(jnp.abs(b).max())
+        assert scale > 0
+        # float32 sums over some 10^4 cells in a different order (the conv bias's)
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * scale)
+
+
+def test_range_targets_span_each_joint():
+    limits, spread = postures.gesture_targets("limits"), postures.gesture_targets("range")
+    np.testing.assert_allclose(spread.min(0), 0, atol=1e-6)
+    np.testing.assert_allclose(spread.max(0), 1, atol=1e-6)
+    # the same postures, each joint stretched: an affine map per joint
+    for j in range(7):
+        slope = np.polyfit(limits[:, j], spread[:, j], 1)[0]
+        np.testing.assert_allclose(limits[:, j] * slope - limits[:, j].min() * slope,
+                                   spread[:, j], atol=1e-5)
+    np.testing.assert_array_equal(render.make_scene("range").gestures, spread)
+    with pytest.raises(ValueError, match="unknown target scaling"):
+        postures.gesture_targets("unit")
+
+
+def test_adam_steps_by_hand(scene):
+    """Two Keras Adam steps per loss: m, v, and alpha_t = eta sqrt(1 - b2^t) / (1 - b1^t),
+    step m / (sqrt(v) + eps), the number and gesture losses with states of their own."""
+    params = _lively(network.init_params(jax.random.key(9), SMALL))
+    batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
+    rates = {"number": 0.01, "gesture": 0.003}
+    etas = jnp.asarray([rates["number"], rates["gesture"]], jnp.float32)
+    step = jax.jit(lambda p, s, b: learning.train_step(p, s, SMALL, scene, b, etas,
+                                                       optimizer="adam"))
+    b1, b2, eps = 0.9, 0.999, 1e-7
+    f64 = lambda tree: [np.asarray(a, np.float64) for a in jax.tree.leaves(tree)]
+    state = learning.init_opt_state(params, "adam")
+    p = params
+    for t, batch in enumerate(batches, start=1):
+        new, new_state, _ = step(p, state, batch)
+        assert int(new_state["step"]) == t
+        loss = lambda q, i: learning.losses(q, SMALL, scene, batch)[0][i]
+        grads = {"number": jax.grad(loss)(p, 0), "gesture": jax.grad(loss)(p, 1)}
+        want = f64(p)
+        for name in ("number", "gesture"):
+            m0, v0 = f64(state[name]["m"]), f64(state[name]["v"])
+            m1, v1 = f64(new_state[name]["m"]), f64(new_state[name]["v"])
+            for a0, a1, b0, c1, g in zip(m0, m1, v0, v1, f64(grads[name])):
+                used = (a1 - b1 * a0) / (1 - b1)        # the gradient the step used
+                np.testing.assert_allclose(used, g, rtol=0, atol=3e-3 * np.abs(g).max()
+                                           + 1e-12)
+                np.testing.assert_allclose(c1, b2 * b0 + (1 - b2) * used ** 2, rtol=1e-4,
+                                           atol=1e-30)
+            alpha = rates[name] * np.sqrt(1 - b2 ** t) / (1 - b1 ** t)
+            want = [w - alpha * m / (np.sqrt(v) + eps) for w, m, v in zip(want, m1, v1)]
+        for a, b in zip(f64(new), want):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+        p, state = new, new_state
+
+
+def test_adam_in_gesture_pretraining_leaves_the_number_layer(scene):
+    params = network.init_params(jax.random.key(1), SMALL)
+    state = learning.init_opt_state(params, "adam")
+    new, state, _ = learning.train_step(params, state, SMALL, scene, _batch(skills=(0, 1)),
+                                        jnp.asarray([0.0, 0.004]), train_number=False,
+                                        optimizer="adam")
+    assert np.asarray(new["number"]["w"]).tobytes() == \
+        np.asarray(params["number"]["w"]).tobytes()
+    assert not np.array_equal(new["hidden3"]["w"], params["hidden3"]["w"])
+
+
+def test_sgd_momentum_is_the_velocity_of_the_two_rate_step(scene):
+    """v1 = s(p0), p1 = p0 - v1; v2 = mu v1 + s(p1), p2 = p1 - v2, with s the plain SGD
+    step at a point."""
+    params = _lively(network.init_params(jax.random.key(2), SMALL))
+    etas = jnp.asarray([0.01, 0.003], jnp.float32)
+    batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
+    plain = lambda p, b: jax.tree.map(lambda a, c: a - c, p,
+                                      learning.sgd_step(p, SMALL, scene, b, etas)[0])
+    state = learning.init_opt_state(params, "sgd", 0.9)
+    p1, state, _ = learning.train_step(params, state, SMALL, scene, batches[0], etas,
+                                       momentum=0.9)
+    p2, state, _ = learning.train_step(p1, state, SMALL, scene, batches[1], etas,
+                                       momentum=0.9)
+    v1 = plain(params, batches[0])
+    v2 = jax.tree.map(lambda a, b: 0.9 * a + b, v1, plain(p1, batches[1]))
+    for got, want in ((p1, jax.tree.map(lambda a, v: a - v, params, v1)),
+                      (p2, jax.tree.map(lambda a, v: a - v, p1, v2))):
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(state["velocity"]["hidden3"]["w"], v2["hidden3"]["w"],
+                               rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"feedback": "open"}, "feedback: must be one of closed, teacher"),
+    ({"targets": "unit"}, "targets: must be one of limits, range"),
+    ({"optimizer": "rmsprop"}, "optimizer: must be one of sgd, adam"),
+    ({"momentum": 1.0}, "momentum: must be in [0, 1)"),
+    ({"optimizer": "adam", "momentum": 0.9}, "momentum: is sgd's"),
+    ({"rate_scale": 0.0}, "rate_scale: must be > 0"),
+])
+def test_bad_knobs_name_the_field(change, message):
+    with pytest.raises(JcountError) as e:
+        Config(**change)
+    assert message in str(e.value)
+
+
+def test_a_frozen_number_layer_has_no_number_rate():
+    from jcount import studies
+    cfg = studies.pretraining_config("quick")
+    bad = dataclasses.replace(cfg.pretraining[0], eta_num=0.001)
+    with pytest.raises(JcountError, match="gesture_pretraining.*eta_num must be 0"):
+        dataclasses.replace(cfg, pretraining=(bad,) + cfg.pretraining[1:])
+
+
+def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
+    cfg = Config()
+    keys = {dataclasses.replace(cfg, **{k: v}).pretraining_key() for k, v in (
+        ("feedback", "teacher"), ("targets", "range"), ("optimizer", "adam"),
+        ("momentum", 0.5), ("rate_scale", 2.0))}
+    assert len(keys | {cfg.pretraining_key()}) == 6
+    from jcount import studies
+    pre = studies.pretraining_config("quick")
+    doubled = dataclasses.replace(pre, rate_scale=2.0)
+    assert run.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)
