@@ -57,14 +57,13 @@ def _loop(iterations: int, threads: int, bf16: bool, seed: int, queue=None):
             self.number = nn.Linear(135, 11)
             self.gesture = nn.Linear(135, 7)
 
-        def forward(self, balls, layout, visual, trigger, own, puppet):
+        def forward(self, balls, layout, visual, trigger, puppet):
             h = torch.zeros(layout.shape[0], 135)
             seen = torch.full((layout.shape[0],), 11, dtype=torch.long)
             logits, gestures = [], []
             for step in range(15):
-                hand = torch.where(own, seen, puppet[:, step])
                 frame = torch.clamp(balls[layout] + visual[:, None, None] * line
-                                    + hands[hand], max=1.0)
+                                    + hands[seen] + hands[puppet[:, step]], max=1.0)
                 x = self.pool(torch.relu(self.conv(frame[:, None])))
                 x = torch.tanh(self.hidden3(x.flatten(1)))
                 h = torch.sigmoid(self.hidden4(torch.cat([x, trigger], 1)) + self.context(h))
@@ -87,7 +86,7 @@ def _loop(iterations: int, threads: int, bf16: bool, seed: int, queue=None):
         opt.zero_grad()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             logits, gest = net(b["balls"], b["layout"], b["visual"], b["trigger"],
-                               b["own_hand"], b["puppet_hand"])
+                               b["puppet_hand"])
         ce = nn.functional.cross_entropy(logits.float().reshape(-1, 11),
                                          b["number"].reshape(-1), reduction="sum")
         sse = ((gest.float() - postures[b["gesture"]]) ** 2).sum()

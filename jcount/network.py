@@ -28,7 +28,7 @@ import numpy as np
 
 from jcount.config import ACTIVATIONS, FEEDBACKS, NetworkConfig
 from jcount.scene import postures, render
-from jcount.skills import MAX_WORD, Targets, nearest_posture
+from jcount.skills import MAX_WORD, N_STEPS, Targets, nearest_posture
 
 N_WORDS = MAX_WORD + 1          # number words 0..10
 N_JOINTS = 7
@@ -405,23 +405,58 @@ def _hand_windows(net: NetworkConfig):
     return _hand_windows_of(net.kernel, net.pool)
 
 
+def _windows(boxes, grid) -> tuple[int, int, tuple]:
+    """One window size (rows, columns of pooled cells) that holds each of ``boxes``, and
+    each window's start, placed over its box inside the ``grid``: the overlays are then
+    corrected in one batched computation. Cells of a window outside its overlay's box
+    see no overlay, so their correction is exactly zero."""
+    ph, pw = grid
+    nr = max(b[1] - b[0] for b in boxes)
+    nc = max(b[3] - b[2] for b in boxes)
+    return nr, nc, tuple((min(b[0], ph - nr), min(b[2], pw - nc)) for b in boxes)
+
+
 @functools.cache
 def _hand_windows_of(kernel: int, pool: int):
-    """The hands with a box, and one window size (rows, columns of pooled cells) that holds
-    every hand's box, each window placed over its box inside the grid: all hands are then
-    corrected in one batched computation. Cells of a window outside its hand's box see
-    no overlay, so their correction is exactly zero."""
+    """The hands with a box, and their windows (``_windows``)."""
     net = NetworkConfig(kernel=kernel, pool=pool)
     _, hand_boxes, _ = variant_boxes(net)
-    ph, pw = net.pooled_shape()
     hands = tuple(h for h, box in enumerate(hand_boxes) if box is not None)
     if not hands:
         return (), 0, 0, ()
-    nr = max(hand_boxes[h][1] - hand_boxes[h][0] for h in hands)
-    nc = max(hand_boxes[h][3] - hand_boxes[h][2] for h in hands)
-    starts = tuple((min(hand_boxes[h][0], ph - nr), min(hand_boxes[h][2], pw - nc))
-                   for h in hands)
-    return hands, nr, nc, starts
+    return (hands, *_windows([hand_boxes[h] for h in hands], net.pooled_shape()))
+
+
+# Two hands in one frame (SPEC section 3): the puppet's hand is drawn in addition to the
+# network's own. A puppet sequence always has the trigger line; its frame with own hand h
+# and puppet hand p (both pointing postures) is one of the PAIRS, h <= p (the sum is
+# symmetric; h = p is one hand drawn twice, summed and clipped like any overlay).
+PAIRS = tuple((h, p) for h in range(postures.BASE) for p in range(h, postures.BASE))
+PAIR_INDEX = np.zeros((N_HANDS, N_HANDS), np.int32)   # [own, puppet] -> index into PAIRS
+for _i, (_h, _p) in enumerate(PAIRS):
+    PAIR_INDEX[_h, _p] = PAIR_INDEX[_p, _h] = _i
+
+
+def _union(a, b):
+    return (min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3]))
+
+
+@functools.cache
+def _pair_plan(kernel: int, pool: int):
+    """The pairs whose two hands' boxes overlap, with the box their joint change needs (and
+    whether the line's box joins it); every other pair's change is the sum of its hands'
+    own, exactly (each pooled cell sees only the overlays whose box holds it)."""
+    net = NetworkConfig(kernel=kernel, pool=pool)
+    line_box, hand_boxes, _ = variant_boxes(net)
+    joint = []
+    for i, (h, p) in enumerate(PAIRS):
+        a, b = hand_boxes[h], hand_boxes[p]
+        if a is None or b is None or not _overlaps(a, b):
+            continue
+        box = _union(a, b)
+        with_line = _overlaps(box, line_box)
+        joint.append((i, _union(box, line_box) if with_line else box, with_line))
+    return tuple(joint)
 
 
 def _overlay_cells(params, net: NetworkConfig, balls, overlays, starts, nr, nc):
@@ -530,21 +565,29 @@ local_hidden3.defvjp(_local_hidden3_fwd, _local_hidden3_bwd)
 
 
 def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
-                    path: str = "local") -> jax.Array:
+                    path: str = "local", pairs: bool = False):
     """Hidden 3 pre-activations of every frame of each layout: [L, 2 (line), 12 (hand),
-    hidden3]. ``variants`` encodes the 24 frames in full; ``local`` encodes the plain ball
-    image once and adds, for the line and each hand, the change on the few pooled cells
-    whose receptive field the overlay touches (convolution and pooling are local, Hidden
-    3 is linear before its activation: exact up to rounding)."""
+    hidden3], and with ``pairs`` those of the two-hand frames too: [L, len(PAIRS),
+    hidden3] (line on, own and puppet hand, ``PAIRS``), else None. ``variants`` encodes
+    the frames in full; ``local`` encodes the plain ball image once and adds, for the
+    line and each hand (and each pair of hands whose boxes overlap), the change on the
+    few pooled cells whose receptive field the overlay touches (convolution and pooling
+    are local, Hidden 3 is linear before its activation: exact up to rounding)."""
     if path == "variants":
         frames = variants(scene, balls)
         table = encode(params, net, frames.reshape(-1, *balls.shape[1:]), fast=True)
-        return table.reshape(*frames.shape[:3], -1)
+        table = table.reshape(*frames.shape[:3], -1)
+        if not pairs:
+            return table, None
+        two = jnp.stack([jnp.minimum(balls + scene.line + scene.hands[h] + scene.hands[q],
+                                     1.0) for h, q in PAIRS], axis=1)    # [L, P, H, W]
+        pair = encode(params, net, two.reshape(-1, *balls.shape[1:]), fast=True)
+        return table, pair.reshape(balls.shape[0], len(PAIRS), -1)
     line_box, hand_boxes, joint = variant_boxes(net)
     hands, nr, nc, hand_starts = _hand_windows(net)
     pooled = _fast_pooled(params, net, balls)                              # [L, F, ph, pw]
     # the groups of windows: the hands (one window size, each hand's own box inside its
-    # window), the line, each joint (line, hand) box
+    # window), the line, each joint (line, hand) box, and the overlapping pairs of hands
     groups = []
     if hands:
         groups.append(([scene.hands[h] for h in hands], hand_starts, nr, nc,
@@ -554,12 +597,22 @@ def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.
         (jnp.minimum(scene.line + scene.hands[h], 1.0), box) for h, box in joint]
     for overlay, (r0, r1, c0, c1) in overlays:
         groups.append(([overlay], ((r0, c0),), r1 - r0, c1 - c0, ((r0, r1, c0, c1, 0, 0),)))
+    pair_plan = _pair_plan(net.kernel, net.pool) if pairs else ()
+    if pair_plan:
+        boxes = [box for _, box, _ in pair_plan]
+        pr, pc, starts = _windows(boxes, net.pooled_shape())
+        ovs = [jnp.minimum(scene.hands[PAIRS[i][0]] + scene.hands[PAIRS[i][1]]
+                           + (scene.line if with_line else 0.0), 1.0)
+               for i, _, with_line in pair_plan]
+        groups.append((ovs, starts, pr, pc, tuple((*b, b[0] - r, b[2] - c)
+                                                  for b, (r, c) in zip(boxes, starts))))
     cells = tuple(_overlay_cells(params, net, balls, ovs, st, rows, cols)
                   for ovs, st, rows, cols, _ in groups)
     base, changes = local_hidden3(pooled, cells, params["hidden3"]["w"],
                                   params["hidden3"]["b"], tuple(g[4] for g in groups),
                                   net.pooled_shape())
     changes = list(changes)
+    d_pairs = changes.pop() if pair_plan else None
     zero = jnp.zeros_like(base)
     d_hand = [zero] * N_HANDS
     if hands:
@@ -571,7 +624,15 @@ def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.
     on = off + d_line[:, None]
     for (h, _), d in zip(joint, changes):  # overlapping line and hand: the union's change
         on = on.at[:, h].set(base + d[:, 0])
-    return jnp.stack([off, on], axis=1)
+    table = jnp.stack([off, on], axis=1)
+    if not pairs:
+        return table, None
+    # a pair of disjoint boxes changes each box as its hand alone does
+    none = on[:, render.NO_HAND]
+    pair = [on[:, h] + on[:, q] - none for h, q in PAIRS]
+    for j, (i, _, with_line) in enumerate(pair_plan):
+        pair[i] = base + d_pairs[:, j] + (0.0 if with_line else d_line)
+    return table, jnp.stack(pair, axis=1)                                  # [L, P, h3]
 
 
 # The fast paths' recurrence. Hidden 3 is a function of the frame alone, so its
@@ -582,40 +643,81 @@ def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.
 # instead of fifteen small accumulations. The Number and Gesture outputs are computed
 # from all steps' Hidden 4 at once, outside the scan.
 
+class Hands(NamedTuple):
+    """Which hands each step's image shows (SPEC section 3): the network's own, and the
+    puppet's in addition. [B] and [15, B]; 11 = none."""
+    closed: jax.Array    # [B] bool: the own hand is that of the posture nearest the last
+                         # gesture output (else ``given``)
+    given: jax.Array     # [15, B] int32 the own hand when not closed (teacher forcing)
+    puppet: jax.Array    # [15, B] int32 the puppet's hand
+
+
+def hands_of(tg: Targets, feedback: str = "closed") -> Hands:
+    """The hands of a batch's steps. Closed (evaluation always): the own hand follows the
+    network's own gestures. Teacher (training's ``feedback = "teacher"``): at step t it is
+    the hand of step t-1's *target* posture (none at t = 0, nor at base), as a pipeline
+    that pre-renders the sequences would, so every step's frame is known before the
+    scan."""
+    if feedback not in FEEDBACKS:
+        raise ValueError(f"unknown feedback {feedback!r}; known: {FEEDBACKS}")
+    batch = tg.gesture.shape[0]
+    if feedback == "teacher":
+        given = jnp.concatenate([jnp.full((batch, 1), render.NO_HAND, jnp.int32),
+                                 tg.gesture[:, :-1].astype(jnp.int32)], axis=1).T
+    else:
+        given = jnp.full((N_STEPS, batch), render.NO_HAND, jnp.int32)
+    return Hands(jnp.full((batch,), feedback == "closed"), given, tg.puppet_hand.T)
+
+
+def _frame_rows(row0, pair0, own, puppet):
+    """The row of the frame table for own hand ``own`` and puppet hand ``puppet`` [B]:
+    a single-hand frame's (``row0`` + the hand shown), or, both hands drawn, the pair's
+    (``pair0`` + its index in ``PAIRS``). Without a pair table (``pair0`` None) both
+    hands never show."""
+    single = row0 + jnp.where(puppet == render.NO_HAND, own, puppet)
+    if pair0 is None:
+        return single
+    both = (own != render.NO_HAND) & (puppet != render.NO_HAND)
+    return jnp.where(both, pair0 + jnp.asarray(PAIR_INDEX)[own, puppet], single)
+
+
 @functools.partial(jax.custom_vjp, nondiff_argnums=(9,))
-def closed_loop(G, c, U, wg, bg, gestures, row0, own, puppet, activation: str):
-    """Hidden 4 [15, B, h4] and the hand in each step's image [15, B].
+def closed_loop(G, c, U, wg, bg, gestures, row0, pair0, hands: Hands, activation: str):
+    """Hidden 4 [15, B, h4] and the own hand in each step's image [15, B].
 
-    G [R, h4]: each frame's input to Hidden 4 (a row per (layout, line, hand)); c [B, h4]:
-    the triggers' input plus the bias; U: the context weights; the step's frame is row
-    ``row0 + hand``, ``hand`` the posture nearest the last gesture output (own) or the
-    puppet's [15, B]."""
-    return _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, own, puppet, activation)[0]
+    G [R, h4]: each frame's input to Hidden 4 (a row per (layout, line, hand), then per
+    (layout, pair of hands)); c [B, h4]: the triggers' input plus the bias; U: the context
+    weights; the step's frame is the row of its own and puppet hands (``_frame_rows``)."""
+    return _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, pair0, hands, activation)[0]
 
 
-def _scan_loop(G, c, U, wg, bg, gestures, row0, own, puppet, act, emit):
-    """The closed loop's 15 steps; each step outputs ``emit(h, hand, seen)``: its Hidden 4,
-    the hand in its image, and the posture nearest its gesture output (the next hand)."""
-    def step(carry, puppet_hand):
+def _scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands: Hands, act, emit):
+    """The closed loop's 15 steps; each step outputs ``emit(h, own, rows, seen)``: its
+    Hidden 4, its own hand, its frame's row, and the posture nearest its gesture output
+    (the next own hand)."""
+    def step(carry, xs):
         h, seen = carry                      # seen: nearest posture of the last gesture
-        hand = jnp.where(own, seen, puppet_hand)
-        h = act(G[row0 + hand] + c + h @ U)
+        given, puppet = xs
+        own = jnp.where(hands.closed, seen, given)
+        rows = _frame_rows(row0, pair0, own, puppet)
+        h = act(G[rows] + c + h @ U)
         seen = nearest_posture(jax.nn.sigmoid(h @ wg + bg), gestures).astype(jnp.int32)
-        return (h, seen), emit(h, hand, seen)
+        return (h, seen), emit(h, own, rows, seen)
 
     h0 = jnp.zeros(c.shape, c.dtype)
     seen0 = jnp.full(row0.shape, render.NO_HAND, jnp.int32)               # nothing at t = 0
-    return jax.lax.scan(step, (h0, seen0), puppet)[1]
+    return jax.lax.scan(step, (h0, seen0), (hands.given, hands.puppet))[1]
 
 
-def _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, own, puppet, activation):
-    hs, hands = _scan_loop(G, c, U, wg, bg, gestures, row0, own, puppet,
-                           ACTIVATION_FNS[activation], lambda h, hand, seen: (h, hand))
-    return (hs, hands), (G, U, hs, hands, row0)
+def _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, pair0, hands, activation):
+    hs, own, rows = _scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
+                               ACTIVATION_FNS[activation],
+                               lambda h, own, rows, seen: (h, own, rows))
+    return (hs, own), (G, U, hs, rows)
 
 
 def _closed_loop_bwd(activation, res, cts):
-    G, U, hs, hands, row0 = res
+    G, U, hs, rows = res
     d_hs = cts[0]
     slope = _act_grad(activation, hs)
 
@@ -628,94 +730,79 @@ def _closed_loop_bwd(activation, res, cts):
     prev = jnp.concatenate([jnp.zeros_like(hs[:1]), hs[:-1]])            # h_{t-1}
     n = hs.shape[-1]
     dU = prev.reshape(-1, n).T @ dz.reshape(-1, n)
-    rows = (row0[None] + hands).reshape(-1)
-    dG = jnp.zeros_like(G).at[rows].add(dz.reshape(-1, n))
+    dG = jnp.zeros_like(G).at[rows.reshape(-1)].add(dz.reshape(-1, n))
     return dG, dz.sum(axis=0), dU, None, None, None, None, None, None
 
 
 closed_loop.defvjp(_closed_loop_fwd, _closed_loop_bwd)
 
 
-def teacher_forced(tg: Targets) -> Targets:
-    """The targets with the own hand given, not chosen (SPEC section 3, training's
-    ``feedback = "teacher"``): at step t the image shows the hand of step t-1's *target*
-    posture (none at t = 0, nor at base), as a pipeline that pre-renders the sequences
-    would. Every step's hand is then known before the scan: it is carried in
-    ``puppet_hand`` with ``own_hand`` off, so the loop only reads it."""
-    prev = jnp.concatenate([jnp.full_like(tg.gesture[:, :1], render.NO_HAND),
-                            tg.gesture[:, :-1]], axis=1)                   # [B, 15]
-    hands = jnp.where(tg.own_hand[:, None], prev, tg.puppet_hand)
-    return tg._replace(puppet_hand=hands.astype(jnp.int32),
-                       own_hand=jnp.zeros_like(tg.own_hand))
-
-
 def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
            seqs: Sequences, *, path: str = "local", feedback: str = "closed") -> Outputs:
     """Run the 15 steps for every sequence. ``balls`` [L, H, W]: the layouts' ball images.
 
-    ``path``: "local" or "variants" encode each layout's 24 frames once, outside the scan
+    ``path``: "local" or "variants" encode each layout's frames once, outside the scan
     (``encode_variants``); "plain" composes and encodes every step's image inside it.
     ``feedback``: the own hand is that of the posture nearest the last gesture output
     ("closed", always in evaluation) or of the last step's target ("teacher")."""
     if path not in PATHS:
         raise ValueError(f"unknown path {path!r}; known: {PATHS}")
-    if feedback not in FEEDBACKS:
-        raise ValueError(f"unknown feedback {feedback!r}; known: {FEEDBACKS}")
-    if feedback == "teacher":
-        seqs = seqs._replace(targets=teacher_forced(seqs.targets))
     tg = seqs.targets
+    hands = hands_of(tg, feedback)
     batch = seqs.layout.shape[0]
     if path != "plain":
-        return _fast_unroll(params, net, scene, balls, seqs, path)
-
-    def pre3_of(hand):
-        frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], hand)
-        return encode(params, net, frames)
-
-    own = tg.own_hand
+        # teacher forcing gives a puppet sequence its own target hand, always none there
+        return _fast_unroll(params, net, scene, balls, seqs, path, hands,
+                            pairs=feedback == "closed")
 
     def step(carry, xs):
         h4, seen = carry                     # seen: nearest posture of the last gesture
-        puppet_hand = xs
-        hand = jnp.where(own, seen, puppet_hand)
-        h4, logits, gesture = _elman_step(params, net, h4, pre3_of(hand), tg.trigger)
+        given, puppet = xs
+        own = jnp.where(hands.closed, seen, given)
+        frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], own,
+                                puppet)
+        h4, logits, gesture = _elman_step(params, net, h4, encode(params, net, frames),
+                                          tg.trigger)
         seen = nearest_posture(jax.lax.stop_gradient(gesture), scene.gestures)
-        return (h4, seen.astype(jnp.int32)), (logits, gesture, hand)
+        return (h4, seen.astype(jnp.int32)), (logits, gesture, own)
 
     h0 = jnp.zeros((batch, net.hidden4), params["hidden4"]["b"].dtype)
     seen0 = jnp.full((batch,), render.NO_HAND, jnp.int32)                  # nothing at t = 0
-    _, (logits, gesture, hand) = jax.lax.scan(step, (h0, seen0), tg.puppet_hand.T)
+    _, (logits, gesture, own) = jax.lax.scan(step, (h0, seen0), (hands.given, hands.puppet))
     swap = lambda a: jnp.swapaxes(a, 0, 1)
-    return Outputs(swap(logits), swap(gesture), swap(hand))
+    return Outputs(swap(logits), swap(gesture), swap(own))
 
 
-
-def _loop_inputs(params, net, scene, balls, seqs, path):
-    """The fast paths' frame table and per-sequence inputs of the closed loop: (G [L*24,
-    h4], c [B, h4], row0 [B])."""
+def _loop_inputs(params, net, scene, balls, seqs, path, pairs: bool):
+    """The fast paths' frame table and per-sequence inputs of the closed loop: (G [L*24
+    (+ L*P), h4], c [B, h4], row0 [B], pair0 [B] or None). ``pairs``: the two-hand frames
+    too (a closed loop's puppet sequences may show both hands)."""
     tg = seqs.targets
     n_layouts, h3 = balls.shape[0], net.hidden3
-    table = encode_variants(params, net, scene, balls, path)
-    a3 = activate(net.hidden3_activation, table.reshape(n_layouts * N_VARIANTS, h3))
+    table, pair = encode_variants(params, net, scene, balls, path, pairs)
+    pre3 = table.reshape(n_layouts * N_VARIANTS, h3)
+    if pairs:
+        pre3 = jnp.concatenate([pre3, pair.reshape(-1, h3)])
+    a3 = activate(net.hidden3_activation, pre3)
     w4 = params["hidden4"]["w"]
-    G = a3 @ w4[:h3]                                                       # [L*24, h4]
+    G = a3 @ w4[:h3]                                                       # [rows, h4]
     c = tg.trigger @ w4[h3:] + params["hidden4"]["b"]                      # [B, h4]
     row0 = seqs.layout * N_VARIANTS + tg.visual.astype(jnp.int32) * N_HANDS
-    return G, c, row0
+    pair0 = n_layouts * N_VARIANTS + seqs.layout * len(PAIRS) if pairs else None
+    return G, c, row0, pair0
 
 
-def _fast_unroll(params, net, scene, balls, seqs, path):
-    tg = seqs.targets
-    G, c, row0 = _loop_inputs(params, net, scene, balls, seqs, path)
+def _fast_unroll(params, net, scene, balls, seqs, path, hands: Hands, pairs: bool):
+    G, c, row0, pair0 = _loop_inputs(params, net, scene, balls, seqs, path, pairs)
     g = params["gesture"]
     loop = by_activation(net.hidden4_activation,
                          lambda a: lambda *args: closed_loop(*args, a))
-    hs, hand = loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
-                    tg.own_hand, tg.puppet_hand.T)
+    hs, own = loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
+                   pair0, hands)
     hs = jnp.swapaxes(hs, 0, 1)                                            # [B, 15, h4]
     logits = hs @ params["number"]["w"] + params["number"]["b"]
     gesture = jax.nn.sigmoid(hs @ g["w"] + g["b"])
-    return Outputs(logits, gesture, hand.T)
+    return Outputs(logits, gesture, own.T)
 
 
 def decisions(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
@@ -727,12 +814,12 @@ def decisions(params: Params, net: NetworkConfig, scene: render.Scene, balls: ja
     finds the nearest posture (it draws that hand next), and no [15, B, h4] history is
     stored."""
     tg = seqs.targets
-    G, c, row0 = _loop_inputs(params, net, scene, balls, seqs, "local")
+    G, c, row0, pair0 = _loop_inputs(params, net, scene, balls, seqs, "local", pairs=True)
     g, nw = params["gesture"], params["number"]
     act = by_activation(net.hidden4_activation, lambda a: ACTIVATION_FNS[a])
 
-    def emit(h, hand, seen):
+    def emit(h, own, rows, seen):
         return jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32), seen
     said, pointed = _scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures,
-                               row0, tg.own_hand, tg.puppet_hand.T, act, emit)
+                               row0, pair0, hands_of(tg), act, emit)
     return said.T, pointed.T

@@ -7,7 +7,8 @@ c_1 < ... < c_n and time steps t = 0..14:
 - counting number target: min(t + 1, n) (the last word is held); recitation: min(t + 1, 10);
 - pointing gesture target (pointing, count-point): posture(c_{t+1}) for t < n, then base;
 - puppet: the hand a perfect self-pointing network would see, posture(c_t) for
-  1 <= t <= n, nothing otherwise; the network's own hand is not drawn then.
+  1 <= t <= n, nothing otherwise, drawn in addition to the network's own hand (a
+  puppet-trained network keeps its own at base).
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ TRIGGERS = np.array([
 _POINTS = np.array([0, 1, 0, 1, 0, 0], bool)     # gesture target: point at the balls
 _COUNTS = np.array([0, 0, 0, 1, 1, 1], bool)     # number target: count the balls
 _RECITES = np.array([0, 0, 1, 0, 0, 0], bool)    # number target: recite 1..10
-_PUPPET = np.array([0, 0, 0, 0, 0, 1], bool)     # the puppet's hand replaces the own hand
+_PUPPET = np.array([0, 0, 0, 0, 0, 1], bool)     # the puppet's hand is in the image too
 
 
 def skill_id(name: str) -> int:
@@ -56,7 +57,6 @@ class Targets(NamedTuple):
     number: jax.Array       # [B, 15] int32 number word per step (0..10)
     gesture: jax.Array      # [B, 15] int32 target posture per step (0..10 column, 11 base)
     puppet_hand: jax.Array  # [B, 15] int32 the puppet's hand per step (11 = none)
-    own_hand: jax.Array     # [B] bool: the network sees its own hand (not the puppet)
 
 
 def targets(columns: jax.Array, skill: jax.Array) -> Targets:
@@ -82,7 +82,7 @@ def targets(columns: jax.Array, skill: jax.Array) -> Targets:
 
     trig = jnp.asarray(TRIGGERS)[skill]
     return Targets(trig[:, 1:], trig[:, 0], number.astype(jnp.int32),
-                   gesture.astype(jnp.int32), puppet_hand.astype(jnp.int32), ~puppet)
+                   gesture.astype(jnp.int32), puppet_hand.astype(jnp.int32))
 
 
 def nearest_posture(gesture: jax.Array, postures: jax.Array) -> jax.Array:

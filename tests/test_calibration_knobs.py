@@ -42,10 +42,12 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     balls = learning.ball_images(scene, batch.layouts)
     out = network.unroll(params, SMALL, scene, balls, seqs, feedback="teacher")
     tg = seqs.targets
-    hand, gesture, own = np.asarray(out.hand), np.asarray(tg.gesture), np.asarray(tg.own_hand)
-    assert np.all(hand[own, 0] == render.NO_HAND)
-    np.testing.assert_array_equal(hand[own, 1:], gesture[own, :-1])
-    np.testing.assert_array_equal(hand[~own], np.asarray(tg.puppet_hand)[~own])
+    hand, gesture = np.asarray(out.hand), np.asarray(tg.gesture)
+    assert np.all(hand[:, 0] == render.NO_HAND)
+    np.testing.assert_array_equal(hand[:, 1:], gesture[:, :-1])
+    # a puppet sequence's own target is base: only the puppet's hand shows
+    puppet = slice(SKILLS.index("puppet") * 10, SKILLS.index("puppet") * 10 + 10)
+    assert np.all(hand[puppet] == render.NO_HAND)
     # a pointing sequence of n balls: hands at c_1..c_n from t = 1, then none
     i = SKILLS.index("pointing") * 10 + 3                  # 4 balls
     cols = np.flatnonzero(np.asarray(batch.layouts.columns[3]) >= 0)

@@ -53,27 +53,35 @@ def test_closed_loop_backward_equals_autodiff():
     """The written-out backward pass of the recurrence against JAX's own derivative of
     the same forward scan."""
     kg, kc, ku, kw, kb, kr = jax.random.split(jax.random.key(3), 6)
-    rows, batch, width = 24, 5, 6
-    G = jax.random.normal(kg, (rows, width))
+    batch, width = 5, 6
     c = jax.random.normal(kc, (batch, width))
     U = jax.random.normal(ku, (width, width))
     wg, bg = 3.0 * jax.random.normal(kw, (width, 7)), jax.random.normal(kb, (7,))
     gestures = render.make_scene().gestures
-    row0 = jnp.asarray([0, 12, 0, 12, 0])
-    own = jnp.asarray([True, True, False, True, False])
-    puppet = jax.random.randint(kr, (15, batch), 0, 12)
+    rows = 24 + len(network.PAIRS)           # one layout's single-hand and pair frames
+    G = jax.random.normal(kg, (rows, width))
+    row0 = jnp.asarray([0, 12, 0, 12, 12])
+    pair0 = jnp.full((batch,), 24)
+    puppet = jnp.where(jnp.arange(batch) >= 3, jax.random.randint(kr, (15, batch), 0, 12), 11)
+    hands = network.Hands(jnp.asarray([True, True, True, True, False]),
+                          jnp.full((15, batch), 11).at[:, 4].set(jnp.arange(15) % 12),
+                          puppet)
     ct = jax.random.normal(jax.random.key(4), (15, batch, width))
+    args = (wg, bg, gestures, row0, pair0, hands, "sigmoid")
 
     def fast(G, c, U):
-        hs, _ = network.closed_loop(G, c, U, wg, bg, gestures, row0, own, puppet, "sigmoid")
+        hs, _ = network.closed_loop(G, c, U, *args)
         return jnp.sum(hs * ct)
 
     def plain(G, c, U):
-        (hs, _), _ = network._closed_loop_fwd(G, c, U, wg, bg, gestures, row0, own, puppet,
-                                              "sigmoid")
+        (hs, _), _ = network._closed_loop_fwd(G, c, U, *args)
         return jnp.sum(hs * ct)
-    hands = network.closed_loop(G, c, U, wg, bg, gestures, row0, own, puppet, "sigmoid")[1]
-    assert len(np.unique(np.asarray(hands))) >= 3
+    own = np.asarray(network.closed_loop(G, c, U, *args)[1])
+    assert len(np.unique(own)) >= 3
+    np.testing.assert_array_equal(own[:, 4], np.arange(15) % 12)    # given, not closed
+    _, _, used = network._scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
+                                    jax.nn.sigmoid, lambda h, o, r, s: (h, o, r))
+    assert (np.asarray(used) >= 24).any(), "some steps must show two hands"
     for a, b in zip(jax.grad(fast, (0, 1, 2))(G, c, U), jax.grad(plain, (0, 1, 2))(G, c, U)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
 

@@ -64,9 +64,8 @@ def test_zero_network_losses_by_hand(scene):
     np.testing.assert_allclose(mean.gesture, ls.gesture / n_seq, rtol=1e-6)
     # gesture 0.5 everywhere is nearest one fixed posture, so the hand is that one from t=1
     first = int(out.hand[0, 1])
-    own = np.asarray(seqs.targets.own_hand)
-    assert np.all(np.asarray(out.hand)[own, 0] == render.NO_HAND)
-    assert np.all(np.asarray(out.hand)[own, 1:] == first)
+    assert np.all(np.asarray(out.hand)[:, 0] == render.NO_HAND)
+    assert np.all(np.asarray(out.hand)[:, 1:] == first)
 
 
 def test_closed_loop_draws_the_nearest_posture_of_the_last_gesture(scene):
@@ -77,11 +76,12 @@ def test_closed_loop_draws_the_nearest_posture_of_the_last_gesture(scene):
     hand, gesture = np.asarray(out.hand), np.asarray(out.gesture)
     d = ((gesture[:, :, None, :] - np.asarray(scene.gestures)) ** 2).sum(-1)  # [B, 15, 12]
     nearest = d.argmin(-1)
-    own = np.asarray(tg.own_hand)
-    assert np.all(hand[own, 0] == render.NO_HAND)
-    np.testing.assert_array_equal(hand[own, 1:], nearest[own, :-1])
-    np.testing.assert_array_equal(hand[~own], np.asarray(tg.puppet_hand)[~own])
-    assert len(np.unique(hand[own])) >= 3, "the test needs a lively gesture output"
+    # every sequence sees its own hand, the puppet's too (drawn in addition)
+    assert np.all(hand[:, 0] == render.NO_HAND)
+    np.testing.assert_array_equal(hand[:, 1:], nearest[:, :-1])
+    assert len(np.unique(hand)) >= 3, "the test needs a lively gesture output"
+    puppet = np.asarray(tg.puppet_hand)[np.asarray(batch.skills == 5).repeat(10)]
+    assert (puppet != render.NO_HAND).any()
 
 
 @pytest.mark.parametrize("path", ["local", "variants"])
@@ -102,6 +102,11 @@ def test_fast_paths_equal_plain_path(scene, path):
     g_plain, (l_plain, o_plain) = _plain_grads(grads)
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     assert len(np.unique(np.asarray(o_fast.hand))) >= 3
+    # puppet sequences whose own hand and the puppet's show together (the pair frames)
+    tg = learning.sequences(batch).targets
+    both = (np.asarray(o_fast.hand) != render.NO_HAND) & (np.asarray(tg.puppet_hand)
+                                                          != render.NO_HAND)
+    assert both.sum() >= 5
     np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
     np.testing.assert_allclose(o_fast.logits, o_plain.logits, rtol=1e-5, atol=1e-5)
@@ -160,9 +165,10 @@ def test_local_path_with_line_and_hand_overlapping(scene):
     assert joint, "this config must exercise the joint correction"
     params = network.init_params(jax.random.key(1), net)
     balls = learning.ball_images(scene, _batch().layouts)
-    local = network.encode_variants(params, net, scene, balls, "local")
-    full = network.encode_variants(params, net, scene, balls, "variants")
-    np.testing.assert_allclose(local, full, rtol=1e-5, atol=1e-5)
+    local = network.encode_variants(params, net, scene, balls, "local", pairs=True)
+    full = network.encode_variants(params, net, scene, balls, "variants", pairs=True)
+    for a, b in zip(local, full):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
 def test_gradients_match_finite_differences(scene):

@@ -31,7 +31,6 @@ def test_do_nothing():
     assert t.number[0].tolist() == [0] * 15
     assert t.gesture[0].tolist() == [B] * 15
     assert t.puppet_hand[0].tolist() == [B] * 15
-    assert bool(t.own_hand[0])
 
 
 def test_pointing():
@@ -65,7 +64,6 @@ def test_puppet_shows_the_hand_of_the_ball_counted_last():
     assert t.gesture[0].tolist() == [B] * 15
     # nothing at t = 0, posture(c_t) for 1 <= t <= n, nothing after
     assert t.puppet_hand[0].tolist() == [B, 1, 4, 9] + [B] * 11
-    assert not bool(t.own_hand[0])
 
 
 def test_mixed_batch_and_empty_and_full_layouts():

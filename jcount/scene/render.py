@@ -3,8 +3,9 @@
 The banks (55 ball sprites, 12 hand images, the trigger line) are drawn once in numpy from
 the camera and the posture table; images are then composed in JAX from a compact layout:
 a weighted sum of sprites plus camera noise (per layout, from its key), then the trigger
-line and a hand image added on top, clipped to [0, 1]. A layout's image at any time step
-is therefore one of 24 variants (line off/on x 12 hand states) of one noisy ball image.
+line and the hand images (the network's own; the puppet's too, in its condition) added on
+top, clipped to [0, 1]. A layout's image with at most one hand is therefore one of 24
+variants (line off/on x 12 hand states) of one noisy ball image.
 """
 from __future__ import annotations
 
@@ -149,12 +150,15 @@ def render_balls(scene: Scene, layout: jax.Array, key: jax.Array) -> jax.Array:
     return jnp.clip(image, 0.0, 1.0)
 
 
-def compose(scene: Scene, balls: jax.Array, visual: jax.Array, hand: jax.Array) -> jax.Array:
+def compose(scene: Scene, balls: jax.Array, visual: jax.Array, hand: jax.Array,
+            puppet: jax.Array | int = NO_HAND) -> jax.Array:
     """One camera frame [H, W]: ball image + trigger line (if ``visual``) + the hand of
-    posture ``hand`` (11 = none), summed and clipped to 1."""
-    return jnp.minimum(balls + visual * scene.line + scene.hands[hand], 1.0)
+    posture ``hand`` + the puppet's hand of posture ``puppet`` (11 = none), summed and
+    clipped to 1."""
+    return jnp.minimum(balls + visual * scene.line + scene.hands[hand] + scene.hands[puppet],
+                       1.0)
 
 
-def render(scene: Scene, layout, key, visual, hand) -> jax.Array:
+def render(scene: Scene, layout, key, visual, hand, puppet=NO_HAND) -> jax.Array:
     """``compose(render_balls(...))`` in one call."""
-    return compose(scene, render_balls(scene, layout, key), visual, hand)
+    return compose(scene, render_balls(scene, layout, key), visual, hand, puppet)
