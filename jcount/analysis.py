@@ -28,7 +28,9 @@ from jcount.studies import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 LABELS = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
           "puppet": "counting with a pointing puppet"}
 SETS = ("all", "close", "far")
-METRICS = ("number", "final_answer", "gesture")
+# evaluation.METRICS (not imported: analysis reads files and needs no JAX); files
+# written before the per-step accuracies hold only the first three
+METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
 SMALL, LARGE = slice(0, 5), slice(5, 10)     # numerosities 1-5 and 6-10
 
 
@@ -129,6 +131,11 @@ class Run:
     @property
     def lengths(self) -> list[int]:
         return sorted(set(int(x) for x in self.main["lengths"]))
+
+    @property
+    def has_per_step(self) -> bool:
+        """Whether the metrics hold the per-step accuracies (runs since they were added)."""
+        return self.main["accuracy"].shape[-1] >= len(METRICS)
 
     def runs_of(self, length: int) -> np.ndarray:
         return np.flatnonzero(self.main["lengths"] == length)
@@ -249,6 +256,34 @@ def statistics_at(run: Run, length: int) -> dict:
         sizes[s] = {"small": round(float(small.mean()), 4),
                     "large": round(float(large.mean()), 4), **t_test(small, large)}
     out["set_size"] = sizes
+    if run.has_per_step:
+        out["final_number_step"] = {s: _summary_of(v) for s, v in _by_skill(
+            run.accuracy(length, metric="number_step"), SKILLS).items()}
+        out["final_gesture_step"] = {s: _summary_of(v) for s, v in _by_skill(
+            run.accuracy(length, metric="gesture_step"), SKILLS).items()}
+    out["kept_skills"] = kept_skills(run, length)
+    return out
+
+
+# Skills 1-3 through a main training (paper: "close to 100 %"), by the metric each skill
+# is about: do-nothing's words and gesture, pointing's gesture, recitation's words.
+KEPT = (("do_nothing", "number"), ("do_nothing", "gesture"), ("pointing", "gesture"),
+        ("recitation", "number"))
+
+
+def kept_skills(run: Run, length: int) -> dict:
+    """Per skill 1-3 and metric (per sequence, and per step where recorded): the mean
+    over seeds at the main training's start and end and at its lowest evaluation point."""
+    out = {}
+    for skill, metric in KEPT:
+        for m in (metric, f"{metric}_step") if run.has_per_step else (metric,):
+            its, acc = run.curve(length, metric=m)
+            mean = np.nanmean(acc[:, :, SKILLS.index(skill)], axis=0)         # [points]
+            low = int(np.nanargmin(mean))
+            out[f"{skill} {m}"] = {"start": round(float(mean[0]), 4),
+                                   "end": round(float(mean[-1]), 4),
+                                   "lowest": round(float(mean[low]), 4),
+                                   "lowest_at": int(its[low])}
     return out
 
 

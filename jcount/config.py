@@ -134,8 +134,12 @@ class Config:
         return _digest(self.to_dict())
 
 
-# The Config fields of how a network is trained (the calibration's knobs).
+# The Config fields of how a network is trained (the calibration's knobs), and their
+# values before the calibration: what the evidence experiments (jcount/experiments/)
+# measured against, and what jcount/studies/uncalibrated*.toml keep reachable.
 TRAINING_FIELDS = ("feedback", "targets", "optimizer", "momentum", "rate_scale")
+UNCALIBRATED = {"feedback": "closed", "targets": "limits", "optimizer": "sgd",
+                "momentum": 0.0, "rate_scale": 1.0}
 
 # Bump when a change to the code changes what a pre-trained network is (4: the per-step
 # accuracies join the metrics).

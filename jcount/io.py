@@ -51,20 +51,6 @@ def _umask() -> int:
     return mask
 
 
-def read_json(path: str | os.PathLike, what: str = ""):
-    """The JSON file at ``path``; a missing or malformed file is a ``JcountError`` naming
-    it."""
-    import json
-    name = f"{what} {path}".strip()
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise JcountError(f"{name} does not exist") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"{name} is not valid JSON ({e}): it is corrupt or was cut "
-                          f"short") from None
-
-
 def code_commit() -> str | None:
     """The git commit of the jcount code that is running (with "+dirty" when its tracked
     files differ from it), written into every summary so a result names the code that
@@ -83,13 +69,26 @@ def code_commit() -> str | None:
     return head.stdout.strip()[:12] + ("+dirty" if dirty.stdout.strip() else "")
 
 
+def _read(path, what: str, parse, errors: tuple, kind: str):
+    name = f"{what} {path}".strip()
+    try:
+        return parse(Path(path).read_text())
+    except FileNotFoundError:
+        raise JcountError(f"{name} does not exist") from None
+    except errors as e:
+        raise JcountError(f"{name} is not valid {kind} ({e}): it is corrupt or was cut "
+                          f"short") from None
+
+
 def read_toml(path: str | os.PathLike, what: str = "") -> dict:
     """The TOML file at ``path``; a missing or malformed file is a ``JcountError`` naming
     it (``what``: "sweep file", "config file", ...)."""
-    name = f"{what} {path}".strip()
-    try:
-        return tomllib.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise JcountError(f"{name} does not exist") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise JcountError(f"{name} is not valid TOML: {e}") from None
+    return _read(path, what, tomllib.loads, (tomllib.TOMLDecodeError, UnicodeDecodeError),
+                 "TOML")
+
+
+def read_json(path: str | os.PathLike, what: str = ""):
+    """The JSON file at ``path``; a missing or malformed file is a ``JcountError`` naming
+    it."""
+    import json
+    return _read(path, what, json.loads, (json.JSONDecodeError, UnicodeDecodeError), "JSON")

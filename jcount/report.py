@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from jcount import analysis, studies
+from jcount import config as config_mod
 from jcount.analysis import LABELS, Run
 from jcount.io import atomic_path
 from jcount.skills import COUNTING, SKILLS
@@ -315,14 +316,26 @@ def _table(header, rows) -> list[str]:
 def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     L = at["length"]
     lines = [f"### Final accuracy at L = {L} (mean over seeds, 95 % CI)", ""]
+    step = "final_number_step" in at
+    per_step = lambda s: ([_pct(at["final_number_step"][s]["mean"]),
+                           _pct(at["final_gesture_step"][s]["mean"])] if step else [])
     rows = [[LABELS[s], f"{_pct(at['middle'][s]['mean'])} ± {_pct(at['middle'][s]['ci95'])}",
              f"{_pct(at['final'][s]['mean'])} ± {_pct(at['final'][s]['ci95'])}",
-             _pct(at["final_gesture"][s]["mean"])] for s in COUNTING]
+             _pct(at["final_gesture"][s]["mean"]), *per_step(s)] for s in COUNTING]
     rows += [[f"{s} (skill {SKILLS.index(s) + 1})", "",
-              _pct(at["final"][s]["mean"]), _pct(at["final_gesture"][s]["mean"])]
+              _pct(at["final"][s]["mean"]), _pct(at["final_gesture"][s]["mean"]),
+              *per_step(s)]
              for s in ("do_nothing", "pointing", "recitation")]
     lines += _table(["condition", f"number at {at['middle_iteration']}",
-                     f"number at {L}", f"gesture at {L}"], rows)
+                     f"number at {L}", f"gesture at {L}"]
+                    + ([f"number per step at {L}", f"gesture per step at {L}"] if step
+                       else []), rows)
+    lines += ["", "Per sequence: all 15 steps right; per step: the fraction of the steps "
+                  "right (a Keras `accuracy`)." if step else ""]
+    lines += ["", "### Skills 1-3 through the main training (paper: close to 100 %)", ""]
+    rows = [[name, _pct(v["start"]), _pct(v["end"]), f"{_pct(v['lowest'])} at "
+             f"{v['lowest_at']}"] for name, v in at["kept_skills"].items()]
+    lines += _table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)"], rows)
     a = at["anova"]
     lines += ["", "### Statistics", ""]
     rows = [["one-way ANOVA over skills 4-6",
@@ -374,14 +387,22 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     lines += _table([f"paper ({paper.get('figure', '')})", f"ours at L = {L}", "numbers"], rows)
     lines += ["", "## Pre-training (paper Fig. 7: all three skills almost perfect)", ""]
     rows = []
+    step = run.has_per_step
     for s in cfg.pretraining:
         acc = pre[s.name]
-        rows.append([s.name, _pct(acc[:, SKILLS.index("do_nothing"), :, 2].mean()),
-                     _pct(acc[:, SKILLS.index("pointing"), :, 2].mean()),
-                     _pct(acc[:, SKILLS.index("recitation"), :, 0].mean())
-                     if s.train_number else "(not trained)"])
-    lines += _table(["after", "do-nothing gesture", "pointing gesture", "recitation number"],
+        mean_of = lambda skill, metric: _pct(acc[:, SKILLS.index(skill), :, metric].mean())
+        recite = [mean_of("recitation", 0)] + ([mean_of("recitation", 3)] if step else [])
+        rows.append([s.name, mean_of("do_nothing", 0), mean_of("do_nothing", 2),
+                     mean_of("pointing", 2), *([mean_of("pointing", 4)] if step else []),
+                     *(recite if s.train_number else ["(not trained)"] * len(recite))])
+    lines += _table(["after", "do-nothing number", "do-nothing gesture", "pointing gesture"]
+                    + (["pointing gesture per step"] if step else [])
+                    + ["recitation number"] + (["recitation per step"] if step else []),
                     rows)
+    cal = dict(zip(config_mod.TRAINING_FIELDS,
+                   (getattr(cfg, f) for f in config_mod.TRAINING_FIELDS)))
+    lines += ["", "Training: " + ", ".join(f"{k} {v}" for k, v in cal.items()) +
+              f", reduction {cfg.reduction} (the calibrated unknowns, SPEC 5a)."]
     if len(st["lengths"]) > 1:
         lines += ["", "## Length search (paper: L = 2000 gave 93 %, L = 1050 gave 72.1 %)",
                   ""]

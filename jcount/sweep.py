@@ -635,7 +635,8 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
             note()
     finally:
         bar.close()
-    table = point_table(sweep, scores)
+    table = point_table(sweep, scores, {gi: _read_group(out, sweep, gi)[0]
+                                        for gi in range(len(sweep.groups))})
     programs = sweep_programs(sweep)
     summary = {"sweep": sweep.name, "description": sweep.description, "base": sweep.base,
                "score": sweep.score, "score_label": SCORES[sweep.score].label,
@@ -728,8 +729,9 @@ def _best_so_far(sweep: Sweep, scores: dict):
     return best
 
 
-def point_table(sweep: Sweep, scores: dict) -> list[dict]:
-    """One row per point: its values, mean score, 95 % CI over seeds, per-seed scores."""
+def point_table(sweep: Sweep, scores: dict, groups: dict | None = None) -> list[dict]:
+    """One row per point: its values, mean score, 95 % CI over seeds, per-seed scores;
+    with ``groups`` (each group's saved arrays), every score's mean over seeds too."""
     rows = [None] * len(sweep.points)
     for gi, sc in scores.items():
         g = sweep.groups[gi]
@@ -739,6 +741,11 @@ def point_table(sweep: Sweep, scores: dict) -> list[dict]:
                            "mean": round(float(mean), 4), "ci_low": _round(mean - half),
                            "ci_high": _round(mean + half),
                            "per_seed": [round(float(x), 4) for x in sc[i]]}
+            if groups is not None:
+                z, n = groups[gi], len(sweep.seeds)
+                rows[point]["scores"] = {
+                    name: _round(np.mean(z[f"score/{name}"].reshape(-1, n)[i]))
+                    for name in SCORES if f"score/{name}" in z}
     return rows
 
 

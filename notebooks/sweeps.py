@@ -70,3 +70,23 @@ show("phase2_full")
 
 # %%
 show("quick")
+
+# %% [markdown]
+# ## The calibration of the pre-training (SPEC 5a): the precondition, not a finding
+# `jcount sweep sweeps/calibration.toml --out results/sweeps/calibration`: both
+# pre-trainings, 8 seeds, scored by the lowest of pointing after each pre-training and
+# recitation and do-nothing after the second. Every point's parts of that score:
+
+# %%
+show("calibration")
+out = ROOT / "results" / "sweeps" / "calibration"
+if (out / "points.json").exists():
+    _, table = sweep.load_results(out)
+    parts = ["pointing_first", "pointing", "recitation", "do_nothing", "pointing_step"]
+    head = "| feedback | targets | optimizer | rate x | " + " | ".join(parts) + " |"
+    rows = [head, "|" + "---|" * (4 + len(parts))]
+    for r in sorted(table, key=lambda r: -r["mean"]):
+        rows.append(f"| {r['feedback']} | {r['targets']} | {r['optimizer']} | "
+                    f"{r['rate_scale']} | " + " | ".join(
+                        f"{r['scores'][p]:.3f}" for p in parts) + " |")
+    display(Markdown("\n".join(rows)))

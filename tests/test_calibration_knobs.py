@@ -9,30 +9,12 @@ import numpy as np
 import pytest
 
 from jcount import JcountError, learning, network, run
-from jcount.config import Config, NetworkConfig
-from jcount.scene import layouts, postures, render
+from jcount.config import Config
+from jcount.scene import postures, render
 from jcount.skills import SKILLS
 
-SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return render.make_scene()
-
-
-def _batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
-    data = layouts.dataset(jax.random.key(key), 1)
-    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
-                          jnp.asarray(skills, jnp.int32))
-
-
-def _lively(params):
-    p = dict(params)
-    p["hidden4"] = dict(params["hidden4"], w=params["hidden4"]["w"] * 10,
-                        u=params["hidden4"]["u"] * 10)
-    p["gesture"] = dict(params["gesture"], w=params["gesture"]["w"] * 30)
-    return p
+# the network tests' tiny network, scene fixture, batch and lively parameters
+from test_network import SMALL, _batch, _lively, scene  # noqa: E402, F401
 
 
 def test_teacher_forcing_shows_the_last_targets_hand(scene):

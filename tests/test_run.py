@@ -275,3 +275,25 @@ def test_report_of_a_study(study, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["statistics"]["chosen_length"] == summary["length"]
     assert json.loads((out / "statistics.json").read_text())["lengths"] == [2, 4]
+
+
+def test_resume_with_adam_state_equals_uninterrupted(cache, tmp_path):
+    """Adam's moments are in the checkpoint: a run killed inside the pre-training and one
+    killed inside the main training resume bit-equal (teacher forcing, range targets)."""
+    cfg = dataclasses.replace(tiny(study=2), optimizer="adam", feedback="teacher",
+                              targets="range", rate_scale=2.0)
+    whole = run.run_study(cfg, [0], tmp_path / "whole", progress=False)
+    os.environ["JCOUNT_CACHE"] = str(tmp_path / "other-cache")
+    try:
+        with pytest.raises(run.RunInterrupted):
+            run.pretrain(cfg, [0], progress=False, stop_after=1)  # mid gesture pre-training
+        with pytest.raises(run.RunInterrupted):
+            run.run_study(cfg, [0], tmp_path / "cut", progress=False, stop_after=1)
+        resumed = run.run_study(cfg, [0], tmp_path / "cut", resume=True, progress=False)
+    finally:
+        os.environ["JCOUNT_CACHE"] = str(cache)
+    a, b = _metrics(tmp_path / "whole"), _metrics(tmp_path / "cut")
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert resumed["final_number_accuracy"] == whole["final_number_accuracy"]
+    assert not np.isnan(a["main/loss"]).any()

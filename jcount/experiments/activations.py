@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from jcount import run, studies
+from jcount.config import UNCALIBRATED
 from jcount.config import NetworkConfig
 from jcount.experiments import write_result
 from jcount.skills import SKILLS
@@ -36,7 +37,7 @@ def compare(names, seeds) -> dict:
         conv, h3, h4 = CHOICES[name]
         net = NetworkConfig(conv_activation=conv, hidden3_activation=h3,
                             hidden4_activation=h4)
-        cfg = studies.pretraining_config("paper", network=net)
+        cfg = studies.pretraining_config("paper", network=net, **UNCALIBRATED)
         t = time.time()
         params = run.init_params(cfg, run.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:

@@ -28,6 +28,7 @@ import numpy as np
 import tqdm
 
 from jcount import learning, run, studies
+from jcount.config import UNCALIBRATED
 from jcount.experiments import write_result
 from jcount.experiments.targets import gesture_summary, run_sgd, scalings, scene_with
 from jcount.scene import render
@@ -103,7 +104,7 @@ def train_adam(cfg, stage, seeds, lr: float, scene: render.Scene):
 
 
 def measure(seeds, iterations: int, targets: str = "joint_limits") -> dict:
-    base = studies.pretraining_config("paper")
+    base = studies.pretraining_config("paper", **UNCALIBRATED)
     stage = dataclasses.replace(base.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(base, pretraining=(stage,))
     scene = scene_with(scalings()[targets])

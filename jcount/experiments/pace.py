@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import learning, run, studies
+from jcount.config import UNCALIBRATED
 from jcount.experiments import write_result
 from jcount.scene import render
 from jcount.scene.postures import BASE
@@ -26,7 +27,7 @@ from jcount.skills import SKILLS, nearest_posture
 
 
 def measure(iterations: int, seed: int) -> dict:
-    cfg = studies.pretraining_config("paper")
+    cfg = studies.pretraining_config("paper", **UNCALIBRATED)
     stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(cfg, pretraining=(stage,))
     p0 = run.init_params(cfg, run.seed_keys([seed]))

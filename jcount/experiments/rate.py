@@ -20,12 +20,13 @@ from pathlib import Path
 import numpy as np
 
 from jcount import run, studies
+from jcount.config import UNCALIBRATED
 from jcount.experiments import write_result
 from jcount.skills import SKILLS
 
 
 def measure(factors, seeds, iterations: int) -> dict:
-    base = studies.pretraining_config("paper")
+    base = studies.pretraining_config("paper", **UNCALIBRATED)
     out = {"iterations": iterations, "seeds": list(seeds), "paper_eta_gest":
            base.pretraining[0].eta_gest, "batch": 20, "reduction": base.reduction}
     for f in factors:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jcount import run, studies
+from jcount.config import UNCALIBRATED
 from jcount.experiments import write_result
 from jcount.skills import SKILLS
 
@@ -24,7 +25,7 @@ from jcount.skills import SKILLS
 def compare(iterations: int, seed: int) -> dict:
     out = {"iterations": iterations, "seed": seed, "eta_gest": 0.004, "batch": 20}
     for reduction in ("sum", "mean"):
-        cfg = studies.pretraining_config("paper", reduction=reduction)
+        cfg = studies.pretraining_config("paper", reduction=reduction, **UNCALIBRATED)
         stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
         cfg = dataclasses.replace(cfg, pretraining=(stage,))
         t = time.time()

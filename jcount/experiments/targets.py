@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import run, studies
+from jcount.config import UNCALIBRATED
 from jcount.experiments import write_result
 from jcount.scene import kinematics, postures, render
 from jcount.skills import SKILLS
@@ -73,7 +74,7 @@ def gesture_summary(acc: np.ndarray) -> dict:
 
 
 def measure(seeds, iterations: int, names=None) -> dict:
-    base = studies.pretraining_config("paper")
+    base = studies.pretraining_config("paper", **UNCALIBRATED)
     stage = dataclasses.replace(base.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(base, pretraining=(stage,))
     out = {"iterations": iterations, "seeds": list(seeds), "eta_gest": stage.eta_gest,

@@ -79,10 +79,19 @@ def pretraining_config(scale: str = "paper", **overrides) -> Config:
 
 
 def study_file(study) -> tuple[str, dict]:
-    """(where, contents) of study ``study``: 1, 2, 3 or the path of a study file."""
+    """(where, contents) of study ``study``: 1, 2, 3 or the path of a study file. A file
+    with ``extends = N`` is study N's file with this file's values on top (its tables
+    merged key by key)."""
     if isinstance(study, (str, Path)) and str(study).endswith(".toml"):
         path = Path(study)
-        return str(path), read_toml(path, "study file")
+        data = read_toml(path, "study file")
+        if "extends" in data:
+            data = dict(data)
+            base = _packaged(f"study{check_study(data.pop('extends'))}.toml")
+            data = {**base, **data, **{k: {**base[k], **data[k]} for k in data
+                                       if isinstance(data[k], dict) and
+                                       isinstance(base.get(k), dict)}}
+        return str(path), data
     n = check_study(study)
     return f"study{n}.toml", _packaged(f"study{n}.toml")
 
