@@ -97,11 +97,13 @@ class Config:
     # the last step's target), the gesture targets' scaling ("limits" or the postures'
     # "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one multiplier
     # of every stage's rates (their ratios stay Table 1's).
-    feedback: str = "closed"
+    # Defaults by the calibration sweep (sweeps/calibration.toml, docs/design.md): the
+    # only point whose 8 seeds all point well after both pre-trainings.
+    feedback: str = "teacher"
     targets: str = "limits"
-    optimizer: str = "sgd"
+    optimizer: str = "adam"
     momentum: float = 0.0
-    rate_scale: float = 1.0
+    rate_scale: float = 2.0
     eval_every: int = 50            # iterations per jitted chunk and between evaluations
     train_batches: int = 1000
     test_batches: int = 50
