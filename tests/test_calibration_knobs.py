@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jcount import JcountError, learning, network, run
-from jcount.config import Config
+from jcount.config import UNCALIBRATED, Config
 from jcount.scene import postures, render
 from jcount.skills import SKILLS
 
@@ -167,12 +167,13 @@ def test_a_frozen_number_layer_has_no_number_rate():
 
 
 def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
-    cfg = Config()
-    keys = {dataclasses.replace(cfg, **{k: v}).pretraining_key() for k, v in (
-        ("feedback", "teacher"), ("targets", "range"), ("optimizer", "adam"),
-        ("momentum", 0.5), ("rate_scale", 2.0))}
+    cfg = Config(**UNCALIBRATED)
+    keys = {dataclasses.replace(cfg, **change).pretraining_key() for change in (
+        {"feedback": "teacher"}, {"targets": "range"}, {"optimizer": "adam"},
+        {"momentum": 0.5}, {"rate_scale": 2.0})}
     assert len(keys | {cfg.pretraining_key()}) == 6
     from jcount import studies
-    pre = studies.pretraining_config("quick")
+    pre = studies.pretraining_config("quick", **UNCALIBRATED)
+    assert run.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
     doubled = dataclasses.replace(pre, rate_scale=2.0)
     assert run.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)

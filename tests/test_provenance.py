@@ -11,6 +11,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 ENTRIES = tomllib.loads((RESULTS / "provenance.toml").read_text())
+# current: the recorded commit's code makes it, and the code it runs has not changed
+# since in what decides the result; measurement: a timing on the machine it names
+STATUSES = ("current", "measurement")
 
 
 def _git(*args) -> subprocess.CompletedProcess:
@@ -35,7 +38,7 @@ def test_every_result_is_listed_with_its_command():
     for name, e in ENTRIES.items():
         assert (RESULTS / name).exists(), f"provenance lists {name}, which is not there"
         assert e["command"].split()[0] in ("jcount", "python", "rm"), name
-        assert e["status"] in ("current", "to regenerate"), name
+        assert e["status"] in STATUSES, name
 
 
 def _full_history() -> bool:
