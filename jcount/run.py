@@ -573,8 +573,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             schedule = jnp.asarray(stage.schedule if stage.schedule is not None
                                    else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
             start_chunk = first_chunk if si == first_stage else 0
-            opt_state = (resume.opt_state if resume and si == first_stage and start_chunk
-                         else place_runs(init_opt_state(cfg, params)))
+            opt_state = place_runs(resume.opt_state if resume and si == first_stage
+                                   and start_chunk else init_opt_state(cfg, params))
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
