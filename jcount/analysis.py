@@ -10,7 +10,6 @@ rows, small (1-5) vs large (6-10) sets.
 """
 from __future__ import annotations
 
-import json
 import math
 import warnings
 from dataclasses import dataclass

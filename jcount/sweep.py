@@ -216,8 +216,9 @@ def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds
     one program (those differing only in traced values: rates, lengths, activations)."""
     n_points = math.prod(len(v) for v in axes.values())
     if n_points > MAX_POINTS:
-        _fail(where, f"the grid has {n_points:,} points ({' x '.join(str(len(v)) for v in axes.values())}), "
-                     f"more than {MAX_POINTS:,}: use fewer axes or values")
+        shape = " x ".join(str(len(v)) for v in axes.values())
+        _fail(where, f"the grid has {n_points:,} points ({shape}), more than "
+                     f"{MAX_POINTS:,}: use fewer axes or values")
     shared = math.prod(len(v) for name, v in axes.items()
                        if fields[name][2] in _TRACED_STAGE + _ACT_FIELDS + ("rate_scale",))
     limit = available_bytes() if memory_limit is None else memory_limit
