@@ -222,6 +222,27 @@ def choose_length(run: Run) -> int:
     return min(run.lengths, key=lambda L: (abs(mean_counting(run, L) - CHILDREN_MEAN), L))
 
 
+def refine_lengths(means: dict[int, float], step: int,
+                   target: float = CHILDREN_MEAN) -> list[int]:
+    """The fine lengths of a coarse-then-fine search (SPEC section 6): every ``step``
+    strictly between the two adjacent coarse lengths whose mean counting accuracies
+    (``means``: coarse length -> mean) bracket ``target``, one of them the closest to it;
+    where both neighbours of the closest bracket it, the one nearer the target. None where
+    no neighbour does (every length above the target, or every one below: the search
+    cannot narrow what the coarse grid did not bracket)."""
+    Ls = sorted(means)
+    off = {L: means[L] - target for L in Ls}
+    c = min(range(len(Ls)), key=lambda i: (abs(off[Ls[i]]), Ls[i]))
+    # (the other end, its distance from the target) of each bracketing neighbour
+    ends = [(abs(off[Ls[j]]), Ls[j]) for j in (c - 1, c + 1)
+            if 0 <= j < len(Ls) and off[Ls[j]] * off[Ls[c]] <= 0]
+    if not ends:
+        return []
+    other = min(ends)[1]
+    lo, hi = sorted((Ls[c], other))
+    return list(range(lo + step, hi, step))
+
+
 def statistics_at(run: Run, length: int) -> dict:
     """Everything the paper reports about the end (and middle) of a training of
     ``length`` iterations."""
@@ -291,8 +312,12 @@ def study_statistics(run: Run) -> dict:
     paper's analysis uses (Study 3: closest to the children's 70 %; else the only one)."""
     lengths = run.lengths
     chosen = choose_length(run) if len(lengths) > 1 else lengths[0]
+    main = run.config.main
+    coarse = list(main.lengths) or [main.iterations]
     return {"study": run.config.study, "seeds": len(run.runs_of(lengths[0])),
             "lengths": lengths, "chosen_length": chosen,
+            "search": {"coarse": coarse, "refine": main.refine,
+                       "fine": [L for L in lengths if L not in coarse]},
             "mean_counting_by_length": {str(L): round(mean_counting(run, L), 4)
                                         for L in lengths},
             "by_length": {str(L): statistics_at(run, L) for L in lengths}}
@@ -302,7 +327,7 @@ def headline(st: dict) -> dict:
     """What ``summary.json`` keeps of the statistics: the ANOVA, Tukey's p per pair, the
     children t-tests (at the chosen length) and the chosen length."""
     at = st["by_length"][str(st["chosen_length"])]
-    return {"chosen_length": st["chosen_length"],
+    return {"chosen_length": st["chosen_length"], "search": st["search"],
             "mean_counting_by_length": st["mean_counting_by_length"],
             "anova": at["anova"], "tukey": at["tukey"],
             "children": {s: {k: v[k] for k in ("model", "children", "t", "df", "p")}

@@ -72,6 +72,11 @@ class StageConfig:
     # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
     # ``iterations`` per seed.
     lengths: tuple[int, ...] = ()
+    # A coarse-then-fine length search (SPEC section 6): after ``lengths`` (the coarse
+    # grid), the lengths every ``refine`` iterations strictly between the two adjacent
+    # coarse lengths whose mean counting accuracy brackets the children's 70 % (next to
+    # the closest) are trained too. 0: the coarse grid alone.
+    refine: int = 0
 
     @property
     def n_sub_batches(self) -> int:
@@ -122,6 +127,8 @@ class Config:
         for stage in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
             if not stage["lengths"]:
                 del stage["lengths"]
+            if not stage["refine"]:
+                del stage["refine"]
         return d
 
     def pretraining_key(self) -> str:
@@ -238,6 +245,17 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
         if stage.lengths[-1] != stage.iterations:
             _fail(f"{where}.lengths", f"the longest length ({stage.lengths[-1]}) must equal "
                                       f"iterations ({stage.iterations})")
+    _check_int(f"{where}.refine", stage.refine, 0, 10_000_000)
+    if stage.refine:
+        if len(stage.lengths) < 2:
+            _fail(f"{where}.refine", "refines a length search: needs at least two lengths")
+        if stage.refine % eval_every:
+            _fail(f"{where}.refine", f"must be a multiple of eval_every ({eval_every}), "
+                                     f"got {stage.refine}")
+        gap = min(b - a for a, b in zip(stage.lengths, stage.lengths[1:]))
+        if stage.refine >= gap:
+            _fail(f"{where}.refine", f"must be finer than the coarse lengths' smallest gap "
+                                     f"({gap}), got {stage.refine}")
 
 
 def validate(cfg: Config) -> None:

@@ -406,15 +406,24 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     if len(st["lengths"]) > 1:
         lines += ["", "## Length search (paper: L = 2000 gave 93 %, L = 1050 gave 72.1 %)",
                   ""]
-        rows = [[x, _pct(st["mean_counting_by_length"][str(x)]),
+        search = st.get("search", {"coarse": st["lengths"], "fine": [], "refine": 0})
+        rows = [[x, "coarse" if x in search["coarse"] else "fine",
+                 _pct(st["mean_counting_by_length"][str(x)]),
                  _pct(paper.get("mean_counting", {}).get(str(x), np.nan))
                  if str(x) in paper.get("mean_counting", {}) else "",
                  "**chosen**" if x == L else ""] for x in st["lengths"]]
-        lines += _table(["L", "mean of skills 4-6", "paper", ""], rows)
-        lines += ["", f"The chosen L is the one closest to the children's "
+        lines += _table(["L", "search", "mean of skills 4-6", "paper", ""], rows)
+        fine = (f"then every {search['refine']} between the two coarse lengths that bracket "
+                f"it next to the closest: {search['fine']}" if search["fine"] else
+                "no fine lengths (no neighbour of the closest coarse length brackets it)"
+                if search["refine"] else "no fine phase")
+        lines += ["", f"The search: coarse {search['coarse']}; {fine}. The chosen L is the "
+                      f"one of all these closest to the children's "
                       f"{_pct(studies.CHILDREN_MEAN)}."]
     lines += [""] + _section(run, study, at, paper)
-    for x in st["lengths"]:
+    # the chosen length in full, and the longest (the paper's other L): the others' numbers
+    # are in summary.json's statistics
+    for x in sorted({st["lengths"][-1]} - {L}):
         if x != L:
             lines += ["", f"## At L = {x}", ""] + _section(run, study, st["by_length"][str(x)],
                                                            paper)

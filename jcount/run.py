@@ -19,6 +19,7 @@ import functools
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -732,7 +733,7 @@ def _run_in_progress(out: Path) -> bool:
         cfg, seeds = read_run_config(out / "config.toml")
     except JcountError:
         return True
-    return _run_dir_checkpoint(out, cfg, seeds)[0].exists()
+    return any(f.exists() for f in _search_files(_run_dir_checkpoint(out, cfg, seeds)[0]))
 
 
 def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
@@ -759,20 +760,104 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
-    runs = study_runs(cfg.main, seeds)
-    if len(runs) > len(seeds):        # a length search: every length starts from the same
-        k = len(runs) // len(seeds)   # pre-trained network of each seed
-        params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
-    params, metrics = run_stages(cfg, (cfg.main,), len(cfg.pretraining), runs, params,
-                                 ckpt_path=ckpt_path, digest=digest, resume=ckpt,
-                                 progress=progress, stop_after=stop_after)
-    metrics = {**pre_metrics, **metrics}
+    if cfg.main.refine:
+        main = _refined_search(cfg, seeds, params, ckpt_path, digest, ckpt, resume=resume,
+                               progress=progress, stop_after=stop_after)
+    else:
+        main = _train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
+                           progress=progress, stop_after=stop_after)
+    metrics = {**pre_metrics, cfg.main.name: main}
     write_metrics(out / "metrics.npz", cfg, seeds, metrics)
     summary = summarize(cfg, seeds, metrics, wall_s=time.time() - t0)
     with atomic_path(out / "summary.json") as tmp:
         tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    ckpt_path.unlink(missing_ok=True)
+    for f in _search_files(ckpt_path):
+        f.unlink(missing_ok=True)
     return summary
+
+
+def _train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
+                digest: str, ckpt: Checkpoint | None, **kw) -> dict[str, np.ndarray]:
+    """The main training ``stage`` of every seed (every length of a length search, each
+    from the same pre-trained network of its seed): the stage's metrics."""
+    runs = study_runs(stage, seeds)
+    k = len(runs) // len(seeds)
+    if k > 1:
+        params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
+    _, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
+                            ckpt_path=ckpt_path, digest=digest, resume=ckpt, **kw)
+    return metrics[stage.name]
+
+
+def _search_files(ckpt_path: Path) -> tuple[Path, Path, Path]:
+    """A run's checkpoint, and a refined search's coarse metrics and fine checkpoint."""
+    return (ckpt_path, ckpt_path.with_name("coarse.npz"),
+            ckpt_path.with_name("checkpoint-fine.npz"))
+
+
+def _refined_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str,
+                    ckpt: Checkpoint | None, *, resume: bool, progress: bool,
+                    stop_after: int | None):
+    """A coarse-then-fine length search (``StageConfig.refine``): the coarse lengths as
+    one program; their metrics kept (``coarse.npz`` beside the checkpoint, so that a kill
+    in the fine phase loses nothing); then the fine lengths ``analysis.refine_lengths``
+    picks from the coarse means, as a second program, from the same pre-trained networks
+    and on the same training and test sets. Returns the main stage's metrics of every
+    run, the coarse runs first (``stop_after`` counts chunks over both phases)."""
+    from jcount import analysis
+    stage = cfg.main
+    ckpt_path, coarse_path, fine_path = _search_files(ckpt_path)
+    if not resume:
+        for f in (coarse_path, fine_path):
+            f.unlink(missing_ok=True)
+    done = [0]
+    count = lambda n: done.__setitem__(0, done[0] + 1)
+    if resume and coarse_path.exists():
+        coarse = load_npz(coarse_path, "coarse length-search metrics",
+                          "delete it and its checkpoint to search again")
+    else:
+        coarse = _train_main(cfg, stage, seeds, params, ckpt_path, digest, ckpt,
+                             progress=progress, stop_after=stop_after, on_chunk=count)
+        save_npz(coarse_path, coarse)
+        ckpt_path.unlink(missing_ok=True)
+    run = analysis.Run(Path("."), cfg, list(seeds), {stage.name: coarse}, {})
+    fine = analysis.refine_lengths({L: analysis.mean_counting(run, L) for L in run.lengths},
+                                   stage.refine)
+    if progress:
+        what = fine if fine else "none (no neighbour of the closest brackets 70 %)"
+        print(f"length search: coarse {list(stage.lengths)}, fine {what}", file=sys.stderr)
+    if not fine:
+        return coarse
+    if stop_after is not None:
+        stop_after -= done[0]
+        if stop_after <= 0:
+            raise RunInterrupted(f"stopped after {done[0]} chunks")
+    fine_stage = dataclasses.replace(stage, lengths=tuple(fine), iterations=fine[-1],
+                                     refine=0)
+    fine_digest = _digest_of(digest, "fine", fine)
+    ckpt = (read_checkpoint(fine_path, fine_digest, study_runs(fine_stage, seeds), cfg,
+                            (fine_stage,)) if resume and fine_path.exists() else None)
+    fine_m = _train_main(cfg, fine_stage, seeds, params, fine_path, fine_digest, ckpt,
+                         progress=progress, stop_after=stop_after)
+    return merge_runs(coarse, fine_m)
+
+
+def merge_runs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The metrics of one stage's runs ``a`` and, after them, ``b``'s (no longer than
+    ``a``'s longest: padded to its evaluation points and iterations with NaN, -1)."""
+    def pad(x, n, fill):
+        width = [(0, 0)] * x.ndim
+        width[1] = (0, n - x.shape[1])
+        return np.pad(x, width, constant_values=fill)
+    n_points, n_its = a["accuracy"].shape[1], a["loss"].shape[1]
+    if b["accuracy"].shape[1] > n_points or not np.array_equal(
+            a["iterations"][:len(b["iterations"])], b["iterations"]):
+        raise ValueError("merge_runs: b's evaluation points are not a prefix of a's")
+    return {"iterations": a["iterations"],
+            "lengths": np.concatenate([a["lengths"], b["lengths"]]),
+            "accuracy": np.concatenate([a["accuracy"], pad(b["accuracy"], n_points, np.nan)]),
+            "loss": np.concatenate([a["loss"], pad(b["loss"], n_its, np.nan)]),
+            "skills": np.concatenate([a["skills"], pad(b["skills"], n_its, -1)])}
 
 
 def write_metrics(path: Path, cfg: Config, seeds, metrics) -> None:

@@ -97,6 +97,22 @@ def test_length_choice_and_set_sizes():
     assert SKILLS[3:] == ("count_point", "count_nopoint", "puppet")
 
 
+def test_refine_lengths_bracket_the_target():
+    coarse = {250: 0.30, 500: 0.55, 750: 0.66, 1000: 0.78, 1250: 0.85}
+    # 750 is the closest (0.04 off); 70 % lies between it and 1000, not 500
+    assert analysis.refine_lengths(coarse, 50) == [800, 850, 900, 950]
+    assert analysis.refine_lengths(coarse, 100, target=0.6) == [600, 700]
+    # a closest length bracketed on both sides: toward the nearer neighbour
+    assert analysis.refine_lengths({250: 0.5, 500: 0.71, 750: 0.68}, 50) == [550, 600, 650, 700]
+    # exactly at the target: both neighbours bracket; the nearer one
+    assert analysis.refine_lengths({250: 0.25, 500: 0.5, 750: 0.625}, 125, target=0.5) == [625]
+    # not bracketed: every length above (or below) the target
+    assert analysis.refine_lengths({250: 0.8, 500: 0.9}, 50) == []
+    assert analysis.refine_lengths({250: 0.1, 500: 0.2}, 50) == []
+    # a closest length whose bracketing neighbour is not adjacent is not refined
+    assert analysis.refine_lengths({250: 0.75, 500: 0.9, 750: 0.6}, 50) == []
+
+
 def test_report_on_a_folder_without_a_run(tmp_path):
     from jcount import report
     with pytest.raises(JcountError, match="holds no run: config.toml is missing"):

@@ -102,23 +102,31 @@ def test_toml_errors(tmp_path):
 
 def test_length_search_is_validated():
     cfg = studies.study_config(3, "paper")
-    assert cfg.main.lengths == (1050, 2000) and cfg.main.run_lengths == (1050, 2000)
+    assert cfg.main.run_lengths == tuple(range(250, 2001, 250)) and cfg.main.refine == 50
     assert studies.study_config(2, "paper").main.run_lengths == (2000,)
     bad = {
         "length of 0": ((0, 2000), "must be in 1..", cfg.main),
         "not a multiple": ((1025, 2000), "multiple of eval_every", cfg.main),
         "unsorted": ((2000, 1050), "distinct and increasing", cfg.main),
         "short": ((1050, 1500), r"longest length \(1500\) must equal iterations", cfg.main),
+        "too coarse to refine": ((1950, 2000), r"must be finer than the coarse "
+                                               r"lengths' smallest gap \(50\), got 50",
+                                 cfg.main),
         "no schedule": ((1000, 2000), "needs a schedule",
                         studies.study_config(2, "paper").main),
     }
     for name, (lengths, message, main) in bad.items():
-        with pytest.raises(JcountError, match=rf"main \(main\)\.lengths: .*{message}"):
+        with pytest.raises(JcountError, match=rf"main \(main\)\.\w+: .*{message}"):
             dataclasses.replace(cfg, main=dataclasses.replace(main, lengths=lengths))
-    # a stage without a length search writes no `lengths`, so the digests that key the
-    # cached pre-trained networks are what they were before the field existed
-    assert "lengths" not in cfg.to_dict()["pretraining"][0]
-    assert "lengths" in cfg.to_dict()["main"]
+    for refine, message in ((25, "must be a multiple of eval_every"), (-50, "must be in 0..")):
+        with pytest.raises(JcountError, match=rf"main \(main\)\.refine: {message}"):
+            dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=refine))
+    with pytest.raises(JcountError, match="refine: refines a length search"):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=50))
+    # a stage without a length search writes no `lengths` (nor `refine`), so the digests
+    # that key the cached pre-trained networks are what they were before the fields existed
+    assert not {"lengths", "refine"} & set(cfg.to_dict()["pretraining"][0])
+    assert {"lengths", "refine"} <= set(cfg.to_dict()["main"])
 
 
 def _study_file(tmp_path, text):

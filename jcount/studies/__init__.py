@@ -4,7 +4,7 @@ the TOML files beside this module, at the paper's scale or a quick one.
 A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), an optional
 ``description``, the ``[main]`` training stage (the fields of ``StageConfig``), optionally
 ``[network]`` and top-level ``Config`` fields, and ``[quick]``: the quick scale's
-iteration counts (``main``, and ``lengths`` for a length search). ``pretraining.toml``
+iteration counts (``main``, and ``lengths`` and ``refine`` for a length search). ``pretraining.toml``
 holds the two pre-training sessions every study shares. ``jcount study FILE.toml`` runs a
 study file of your own, or a whole config (with its ``[[pretraining]]`` stages, as a
 sweep's ``best.toml`` holds), used as it is, at its own scale.
@@ -118,7 +118,7 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
         raise JcountError(f"{where}: needs a [main] table (the main training stage)")
     main = dict(data["main"])
     main.setdefault("name", "main")
-    quick = _quick(where, data.get("quick", {}), {"main", "lengths"})
+    quick = _quick(where, data.get("quick", {}), {"main", "lengths", "refine"})
 
     def build(scale, main):
         d = pretraining_config(scale).to_dict()
@@ -138,6 +138,8 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
         main["iterations"] = quick.get("main", main.get("iterations"))
         if "lengths" in main:
             main["lengths"] = quick.get("lengths", main["lengths"])
+        if "refine" in main:
+            main["refine"] = quick.get("refine", main["refine"])
         cfg = build("quick", main)
     return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
@@ -151,7 +153,7 @@ def scale_changes(study, scale: str) -> list[str]:
     paper, cfg = study_config(study, "paper"), study_config(study, scale)
     lines = []
     for a, b in zip(paper.stages, cfg.stages):
-        for f in ("iterations", "lengths"):
+        for f in ("iterations", "lengths", "refine"):
             if getattr(a, f) != getattr(b, f):
                 old, new = getattr(a, f), getattr(b, f)
                 fmt = lambda v: str(list(v)) if isinstance(v, tuple) else str(v)
