@@ -141,9 +141,13 @@ def _torch_rows(cfg, iterations: int) -> list[dict]:
 
 
 def bench(many: int = 30, iterations: int = 4, plain: bool = True,
-          torch: bool = True) -> dict:
-    """Measure; ``iterations`` per timed chunk (small: the plain path is slow)."""
-    cfg = studies.study_config(2, "paper")
+          torch: bool = True, study=2) -> dict:
+    """Measure; ``iterations`` per timed chunk (small: the plain path is slow). ``study``:
+    whose config and main training (a number or a study file, e.g.
+    ``jcount/studies/uncalibrated2.toml`` to time the values before the calibration on
+    the same machine)."""
+    paper = studies.study_config(study, "paper")
+    cfg = paper
     cfg = dataclasses.replace(cfg, eval_every=iterations,
                               main=dataclasses.replace(cfg.main, iterations=iterations))
     stage = cfg.main
@@ -168,13 +172,12 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                      "seed_it_per_s": round(rate, 2), "first_call_s": round(first, 1),
                      "gflop_per_seed_it": round(gflop, 3),
                      "gflop_per_s": round(rate * gflop, 1)})
-    ev1 = _time_eval(studies.study_config(2, "paper"), 1, 2)
-    evn = _time_eval(studies.study_config(2, "paper"), many, 1)
+    ev1 = _time_eval(paper, 1, 2)
+    evn = _time_eval(paper, many, 1)
     fast_many = max((r for r in rows if r["path"] == "local" and r["seeds"] == many),
                     key=lambda r: r["seed_it_per_s"])
     torch_best = max((r["seed_it_per_s"] for r in rows if r["path"] == "pytorch loop"),
                      default=None)
-    paper = studies.study_config(2, "paper")
     iters = sum(s.iterations for s in paper.stages)
     points = sum(s.iterations // paper.eval_every + 1 for s in paper.stages)
     extra = 2 * len(paper.stages)  # close and far at each stage's last point
@@ -196,6 +199,9 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                     "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                     "xla_flags": os.environ.get("XLA_FLAGS", ""),
                     "peak_gflop_per_s": round(peak, 1)},
+        "study": str(study), "training_values": {
+            f: getattr(paper, f) for f in ("feedback", "targets", "optimizer", "momentum",
+                                           "rate_scale", "reduction")},
         "batch": batch, "iterations_per_chunk": iterations,
         "training": rows,
         "fast_vs_pytorch": (round(fast_many["seed_it_per_s"] / torch_best, 1)
@@ -245,7 +251,11 @@ def format_table(result: dict) -> str:
     per_stage = ", ".join(f"{name} {v['iterations']} at batch {v['batch']}, "
                           f"{v['seed_it_per_s']} seed-it/s ({v['seconds']} s)"
                           for name, v in p.get("stages", {}).items())
-    lines.append(f"projected Study 2, paper scale, {p['seeds']} seeds: {p['iterations']} "
+    if "training_values" in result:
+        values = ", ".join(f"{k} {v}" for k, v in result["training_values"].items())
+        lines.append(f"study {result['study']}'s config: {values}")
+    lines.append(f"projected study {result.get('study', 2)}, paper scale, {p['seeds']} seeds: "
+                 f"{p['iterations']} "
                  f"iterations ({p['training']} s: {per_stage}) + {p['evaluations']} "
                  f"evaluations ({p['evaluation']} s) = {p['seconds'] / 60:.1f} min "
                  f"(compiles and start-up not counted)")
@@ -253,8 +263,9 @@ def format_table(result: dict) -> str:
 
 
 def main(as_json: bool = False, many: int = 30, iterations: int = 4,
-         out: str | None = "results/bench", torch: bool = True) -> None:
-    result = bench(many, iterations, torch=torch)
+         out: str | None = "results/bench", torch: bool = True, plain: bool = True,
+         study=2) -> None:
+    result = bench(many, iterations, plain=plain, torch=torch, study=study)
     if out:
         from pathlib import Path
 

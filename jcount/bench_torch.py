@@ -43,7 +43,7 @@ def _loop(iterations: int, threads: int, bf16: bool, seed: int, queue=None):
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     banks, batches = _data(2, seed)
-    t = {k: torch.from_numpy(v) for k, v in banks.items()}
+    t = {k: torch.from_numpy(np.array(v)) for k, v in banks.items()}  # writable copies
     hands, line, postures = t["hands"], t["line"], t["gestures"]
 
     class Net(nn.Module):

@@ -1,10 +1,10 @@
-"""The ``jcount`` command line (SPEC section 10)."""
+"""The ``jcount`` command line (design.md "The run")."""
 from __future__ import annotations
 
 import argparse
 import sys
 
-from jcount import JcountError
+from jcount import JcountError, configure
 
 
 def _nonneg_int(text: str) -> int:
@@ -111,7 +111,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 def _cmd_bench(args: argparse.Namespace) -> None:
     from jcount import bench
     bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations,
-               out=args.out or None, torch=not args.no_torch)
+               out=args.out or None, torch=not args.no_torch, plain=not args.no_plain,
+               study=args.study)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -181,6 +182,11 @@ def make_parser() -> argparse.ArgumentParser:
                        help="folder for bench.json and bench.md ('' for none) [%(default)s]")
     bench.add_argument("--no-torch", action="store_true",
                        help="skip the PyTorch loop (it runs when torch is installed)")
+    bench.add_argument("--no-plain", action="store_true",
+                       help="skip the plain (reference) path's rows")
+    bench.add_argument("--study", type=_study, default=2,
+                       help="the study (1, 2, 3 or a study file) whose config and main "
+                            "training are timed [%(default)s]")
     bench.set_defaults(run=_cmd_bench)
     return parser
 
@@ -188,6 +194,7 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = make_parser()
     args = parser.parse_args(argv)
+    configure()
     try:
         args.run(args)
     except JcountError as e:

@@ -1,4 +1,5 @@
-"""The frozen, validated run configuration (paper Table 1; SPEC sections 4-6).
+"""The frozen, validated run configuration (paper Table 1; design.md "The network",
+"Learning", "The run").
 
 Shape-deciding values (layer sizes, kernel, pool, the skills of a batch, iteration counts)
 are static: they pick the compiled program. Learning rates and the Study 3 schedule are
@@ -28,7 +29,7 @@ SCALES = ("quick", "paper")
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """The network of SPEC section 4; defaults are the paper's Table 1."""
+    """The network of design.md "The network"; defaults are the paper's Table 1."""
     filters: int = 7
     kernel: int = 3
     pool: int = 2
@@ -72,11 +73,15 @@ class StageConfig:
     # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
     # ``iterations`` per seed.
     lengths: tuple[int, ...] = ()
-    # A coarse-then-fine length search (SPEC section 6): after ``lengths`` (the coarse
+    # A coarse-then-fine length search (design.md "The run"): after ``lengths`` (the coarse
     # grid), the lengths every ``refine`` iterations strictly between the two adjacent
     # coarse lengths whose mean counting accuracy brackets the children's 70 % (next to
     # the closest) are trained too. 0: the coarse grid alone.
     refine: int = 0
+    # How many lengths one program trains (each seed at each: its runs' networks,
+    # optimizer states and test images are in memory together); the programs run one
+    # after another, the fine phase's too. 0: every length in one program.
+    lengths_per_program: int = 0
 
     @property
     def n_sub_batches(self) -> int:
@@ -97,13 +102,13 @@ class Config:
     study: int = 0                  # 0: pre-training only
     scale: str = "paper"
     reduction: str = "sum"          # how a batch's per-sequence losses are reduced
-    # The unknowns that calibration sets (SPEC section 5a): the own hand in training's
-    # images ("closed": the posture nearest the last output, as in evaluation; "teacher":
-    # the last step's target), the gesture targets' scaling ("limits" or the postures'
-    # "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one multiplier
-    # of every stage's rates (their ratios stay Table 1's).
-    # Defaults by the calibration sweep (sweeps/calibration.toml, docs/design.md): the
-    # only point whose 8 seeds all point well after both pre-trainings.
+    # The unknowns that calibration sets (design.md "Calibration"): the own hand in
+    # training's images ("closed": the posture nearest the last output, as in evaluation;
+    # "teacher": the last step's target), the gesture targets' scaling ("limits" or the
+    # postures' "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one
+    # multiplier of every stage's rates (their ratios stay Table 1's). Defaults by the
+    # calibration sweep (sweeps/calibration.toml, docs/design.md): the only point whose 8
+    # seeds all point well after both pre-trainings.
     feedback: str = "teacher"
     targets: str = "limits"
     optimizer: str = "adam"
@@ -127,8 +132,9 @@ class Config:
         for stage in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
             if not stage["lengths"]:
                 del stage["lengths"]
-            if not stage["refine"]:
-                del stage["refine"]
+            for f in ("refine", "lengths_per_program"):
+                if not stage[f]:
+                    del stage[f]
         return d
 
     def pretraining_key(self) -> str:
@@ -144,7 +150,7 @@ class Config:
 
 
 # The Config fields of how a network is trained (the calibration's knobs), and their
-# values before the calibration: what the evidence experiments (jcount/experiments/)
+# values before the calibration: what the evidence experiments (experiments/)
 # measured against, and what jcount/studies/uncalibrated*.toml keep reachable.
 TRAINING_FIELDS = ("feedback", "targets", "optimizer", "momentum", "rate_scale")
 UNCALIBRATED = {"feedback": "closed", "targets": "limits", "optimizer": "sgd",
@@ -245,6 +251,9 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
         if stage.lengths[-1] != stage.iterations:
             _fail(f"{where}.lengths", f"the longest length ({stage.lengths[-1]}) must equal "
                                       f"iterations ({stage.iterations})")
+    _check_int(f"{where}.lengths_per_program", stage.lengths_per_program, 0, 10_000)
+    if stage.lengths_per_program and not stage.lengths:
+        _fail(f"{where}.lengths_per_program", "splits a length search: needs lengths")
     _check_int(f"{where}.refine", stage.refine, 0, 10_000_000)
     if stage.refine:
         if len(stage.lengths) < 2:

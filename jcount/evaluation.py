@@ -1,4 +1,4 @@
-"""Evaluation on a test set (paper, "Training description"; SPEC section 6).
+"""Evaluation on a test set (paper, "Training description"; design.md "The run").
 
 Every test batch holds the 10 layouts (numerosities 1..10) under all 6 skills. Per skill
 and numerosity, three accuracies over the test set's batches:
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jcount import learning, network
 from jcount.config import NetworkConfig
@@ -20,7 +21,7 @@ from jcount.scene.layouts import Layouts
 from jcount.skills import SKILLS, nearest_posture
 
 METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
-ALL_SKILLS = jnp.arange(len(SKILLS), dtype=jnp.int32)
+ALL_SKILLS = np.arange(len(SKILLS), dtype=np.int32)   # numpy: importing starts no backend
 
 
 def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layouts,

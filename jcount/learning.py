@@ -1,5 +1,5 @@
-"""Learning (paper, "Pre-training sessions"; SPEC section 5): losses, the stage's trainable
-mask and the optimizers (SGD, Adam) written by hand.
+"""Learning (paper, "Pre-training sessions"; design.md "Learning"): losses, the stage's
+trainable mask and the optimizers (SGD, Adam) written by hand.
 
 Per sequence, the number loss is the cross-entropy summed over the 15 steps and the
 gesture loss the squared error summed over steps and the 7 joints; a batch sums (or
@@ -71,8 +71,9 @@ def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
     return Losses(reduce(ce), reduce(sse)), out
 
 
-# The optimizers (SPEC section 5), written by hand. A state is a dict of parameter-shaped
-# trees (and Adam's step count), empty for plain SGD; each stage starts from a fresh one.
+# The optimizers (design.md "Learning"), written by hand. A state is a dict of parameter-
+# shaped trees (and Adam's step count), empty for plain SGD; each stage starts from a
+# fresh one.
 # - sgd: params -= eta_num * g_num + eta_gest * g_gest (one backward pass of the rates'
 #   weighted sum); with momentum mu, that step is the velocity v = mu * v + step.
 # - adam: one Adam per loss, Keras' defaults and form (alpha_t = eta sqrt(1 - b2^t) /

@@ -1,4 +1,4 @@
-"""The network (paper, "Network architecture", Fig. 1b; SPEC section 4).
+"""The network (paper, "Network architecture", Fig. 1b; design.md "The network").
 
 Per time step: image -> Conv (filters x kernel x kernel, valid) -> activation -> max pool
 -> Hidden 3 (dense) -> Elman Hidden 4 (input [Hidden 3, trigger] plus its own previous
@@ -78,7 +78,7 @@ def _glorot(key: jax.Array, shape: tuple[int, ...], fan_in: int, fan_out: int) -
 
 
 def init_params(key: jax.Array, net: NetworkConfig) -> Params:
-    """Glorot-uniform weights from ``key``, zero biases (SPEC section 4)."""
+    """Glorot-uniform weights from ``key``, zero biases (design.md "The network")."""
     k = net.kernel
     flat = net.flat_size()
     keys = dict(zip(("conv", "hidden3", "hidden4", "context", "number", "gesture"),
@@ -427,7 +427,7 @@ def _hand_windows_of(kernel: int, pool: int):
     return (hands, *_windows([hand_boxes[h] for h in hands], net.pooled_shape()))
 
 
-# Two hands in one frame (SPEC section 3): the puppet's hand is drawn in addition to the
+# Two hands in one frame (design.md "Skills"): the puppet's hand is drawn in addition to the
 # network's own. A puppet sequence always has the trigger line; its frame with own hand h
 # and puppet hand p (both pointing postures) is one of the PAIRS, h <= p (the sum is
 # symmetric; h = p is one hand drawn twice, summed and clipped like any overlay).
@@ -644,7 +644,7 @@ def encode_variants(params, net: NetworkConfig, scene: render.Scene, balls: jax.
 # from all steps' Hidden 4 at once, outside the scan.
 
 class Hands(NamedTuple):
-    """Which hands each step's image shows (SPEC section 3): the network's own, and the
+    """Which hands each step's image shows (design.md "Skills"): the network's own, and the
     puppet's in addition. [B] and [15, B]; 11 = none."""
     closed: jax.Array    # [B] bool: the own hand is that of the posture nearest the last
                          # gesture output (else ``given``)

@@ -1,6 +1,6 @@
-"""``jcount report DIR``: a study run's figures and ``report.md`` (SPEC section 8), from the
-files the run wrote. Every statistic with its degrees of freedom and p, the paper's value
-beside ours, and which of the paper's findings hold."""
+"""``jcount report DIR``: a study run's figures and ``report.md`` (design.md "Studies"),
+from the files the run wrote. Every statistic with its degrees of freedom and p, the
+paper's value beside ours, and which of the paper's findings hold."""
 from __future__ import annotations
 
 import json
@@ -402,7 +402,8 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     cal = dict(zip(config_mod.TRAINING_FIELDS,
                    (getattr(cfg, f) for f in config_mod.TRAINING_FIELDS)))
     lines += ["", "Training: " + ", ".join(f"{k} {v}" for k, v in cal.items()) +
-              f", reduction {cfg.reduction} (the calibrated unknowns, SPEC 5a)."]
+              f", reduction {cfg.reduction} (the calibrated unknowns: docs/design.md, "
+              f"Calibration)."]
     if len(st["lengths"]) > 1:
         lines += ["", "## Length search (paper: L = 2000 gave 93 %, L = 1050 gave 72.1 %)",
                   ""]
@@ -429,8 +430,9 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
                                                            paper)
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     lines += ["", "Children: Alibali & DiRusso (1999), n = 20, small sets; their SDs are not "
-                  "published, so we take SD = sqrt(p (1 - p) / 2) (2 trials per child; SPEC "
-                  "section 8). t-tests are Student's (equal variances), two-sided."]
+                  "published, so we take SD = sqrt(p (1 - p) / 2) (2 trials per child; "
+                  "docs/design.md, Studies). t-tests are Student's (equal variances), "
+                  "two-sided."]
     return "\n".join(lines) + "\n"
 
 

@@ -1,4 +1,4 @@
-"""The run (paper, "Training description"; SPEC sections 6-7, 10).
+"""The run (paper, "Training description"; design.md "The run").
 
 A run is a list of stages for a set of seeds. All seeds are one program: the per-seed
 functions (a chunk of ``eval_every`` SGD iterations as one ``lax.scan``; an evaluation on
@@ -760,9 +760,9 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
-    if cfg.main.refine:
-        main = _refined_search(cfg, seeds, params, ckpt_path, digest, ckpt, resume=resume,
-                               progress=progress, stop_after=stop_after)
+    if cfg.main.refine or cfg.main.lengths_per_program:
+        main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
+                              progress=progress, stop_after=stop_after)
     else:
         main = _train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
                            progress=progress, stop_after=stop_after)
@@ -789,37 +789,74 @@ def _train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
     return metrics[stage.name]
 
 
-def _search_files(ckpt_path: Path) -> tuple[Path, Path, Path]:
-    """A run's checkpoint, and a refined search's coarse metrics and fine checkpoint."""
-    return (ckpt_path, ckpt_path.with_name("coarse.npz"),
-            ckpt_path.with_name("checkpoint-fine.npz"))
+def _search_files(ckpt_path: Path) -> list[Path]:
+    """A run's files in its cache folder: the checkpoint, and a length search's programs'
+    checkpoints and kept metrics (``checkpoint-*.npz``, ``part-*.npz``)."""
+    folder = ckpt_path.parent
+    return [ckpt_path] + (sorted(folder.glob("checkpoint-*.npz")) +
+                          sorted(folder.glob("part-*.npz")) if folder.is_dir() else [])
 
 
-def _refined_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str,
-                    ckpt: Checkpoint | None, *, resume: bool, progress: bool,
-                    stop_after: int | None):
-    """A coarse-then-fine length search (``StageConfig.refine``): the coarse lengths as
-    one program; their metrics kept (``coarse.npz`` beside the checkpoint, so that a kill
-    in the fine phase loses nothing); then the fine lengths ``analysis.refine_lengths``
-    picks from the coarse means, as a second program, from the same pre-trained networks
-    and on the same training and test sets. Returns the main stage's metrics of every
-    run, the coarse runs first (``stop_after`` counts chunks over both phases)."""
+def _programs(lengths, per_program: int) -> list[tuple[int, ...]]:
+    """The lengths in programs of ``per_program`` each (0: all in one), in order."""
+    k = per_program or len(lengths)
+    return [tuple(lengths[i:i + k]) for i in range(0, len(lengths), k)]
+
+
+def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, phase: str,
+                   lengths, *, resume: bool, progress: bool, stop_after: int | None,
+                   done: list) -> dict[str, np.ndarray]:
+    """The main training's runs of ``lengths`` (every seed at each), as programs of
+    ``main.lengths_per_program`` lengths run one after another (memory: a program holds
+    its runs' networks, optimizer states and test images). Each program's metrics are
+    kept (``part-PHASE<i>.npz`` beside the checkpoint) when it ends, so a kill loses at
+    most the program it was in; a resume skips the kept ones. ``done[0]``: chunks run so
+    far in this call (``stop_after`` counts over all programs)."""
+    stage = cfg.main
+    folder = ckpt_path.parent
+    count = lambda n: done.__setitem__(0, done[0] + 1)
+    parts = []
+    for i, group in enumerate(_programs(list(lengths), stage.lengths_per_program)):
+        part = folder / f"part-{phase}{i}.npz"
+        if resume and part.exists():
+            parts.append(load_npz(part, "kept length-search metrics",
+                                  "delete the run's cache folder to search again"))
+            continue
+        sub = dataclasses.replace(stage, lengths=group, iterations=group[-1], refine=0,
+                                  lengths_per_program=0)
+        sub_digest = _digest_of(digest, phase, group)
+        sub_ckpt = folder / f"checkpoint-{phase}{i}.npz"
+        ckpt = (read_checkpoint(sub_ckpt, sub_digest, study_runs(sub, seeds), cfg, (sub,))
+                if resume and sub_ckpt.exists() else None)
+        left = None if stop_after is None else stop_after - done[0]
+        if left is not None and left <= 0:
+            raise RunInterrupted(f"stopped after {done[0]} chunks")
+        m = _train_main(cfg, sub, seeds, params, sub_ckpt, sub_digest, ckpt,
+                        progress=progress, stop_after=left, on_chunk=count)
+        save_npz(part, m)
+        sub_ckpt.unlink(missing_ok=True)
+        parts.append(m)
+    return merge_parts(parts)
+
+
+def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
+                   resume: bool, progress: bool, stop_after: int | None):
+    """A length search in programs of ``lengths_per_program`` lengths, coarse then fine
+    where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
+    coarse means; they train from the same pre-trained networks, on the same training and
+    test sets, as they would inside one program). Returns the main stage's metrics of
+    every run (``merge_parts``)."""
     from jcount import analysis
     stage = cfg.main
-    ckpt_path, coarse_path, fine_path = _search_files(ckpt_path)
     if not resume:
-        for f in (coarse_path, fine_path):
+        for f in _search_files(ckpt_path):
             f.unlink(missing_ok=True)
     done = [0]
-    count = lambda n: done.__setitem__(0, done[0] + 1)
-    if resume and coarse_path.exists():
-        coarse = load_npz(coarse_path, "coarse length-search metrics",
-                          "delete it and its checkpoint to search again")
-    else:
-        coarse = _train_main(cfg, stage, seeds, params, ckpt_path, digest, ckpt,
-                             progress=progress, stop_after=stop_after, on_chunk=count)
-        save_npz(coarse_path, coarse)
-        ckpt_path.unlink(missing_ok=True)
+    kw = dict(resume=resume, progress=progress, stop_after=stop_after, done=done)
+    coarse = _train_lengths(cfg, seeds, params, ckpt_path, digest, "coarse", stage.lengths,
+                            **kw)
+    if not stage.refine:
+        return coarse
     run = analysis.Run(Path("."), cfg, list(seeds), {stage.name: coarse}, {})
     fine = analysis.refine_lengths({L: analysis.mean_counting(run, L) for L in run.lengths},
                                    stage.refine)
@@ -828,18 +865,19 @@ def _refined_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str,
         print(f"length search: coarse {list(stage.lengths)}, fine {what}", file=sys.stderr)
     if not fine:
         return coarse
-    if stop_after is not None:
-        stop_after -= done[0]
-        if stop_after <= 0:
-            raise RunInterrupted(f"stopped after {done[0]} chunks")
-    fine_stage = dataclasses.replace(stage, lengths=tuple(fine), iterations=fine[-1],
-                                     refine=0)
-    fine_digest = _digest_of(digest, "fine", fine)
-    ckpt = (read_checkpoint(fine_path, fine_digest, study_runs(fine_stage, seeds), cfg,
-                            (fine_stage,)) if resume and fine_path.exists() else None)
-    fine_m = _train_main(cfg, fine_stage, seeds, params, fine_path, fine_digest, ckpt,
-                         progress=progress, stop_after=stop_after)
-    return merge_runs(coarse, fine_m)
+    return merge_parts([coarse, _train_lengths(cfg, seeds, params, ckpt_path, digest,
+                                               "fine", fine, **kw)])
+
+
+def merge_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The metrics of one stage's runs in several parts as one: the part with the most
+    evaluation points first (the others are padded to it), then the others in order."""
+    longest = max(range(len(parts)), key=lambda i: (len(parts[i]["iterations"]), -i))
+    out = parts[longest]
+    for i, p in enumerate(parts):
+        if i != longest:
+            out = merge_runs(out, p)
+    return out
 
 
 def merge_runs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

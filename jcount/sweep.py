@@ -1,5 +1,5 @@
 """Hyperparameter grid search (paper, "Network architecture": the search in two phases;
-SPEC section 9): ``jcount sweep FILE --out DIR [--resume]``.
+design.md "Sweeps"): ``jcount sweep FILE --out DIR [--resume]``.
 
 A sweep file (``sweeps/*.toml``) is a base study config plus axes over any of its fields;
 the grid is every combination of the axes' values, each point run for the file's seeds.
@@ -76,7 +76,8 @@ SCORES = {
     "do_nothing_gesture": Score("do-nothing gesture accuracy", ("do_nothing",), 2),
     "pointing_step": Score("pointing per-step gesture accuracy", ("pointing",), 4),
     "recitation_step": Score("recitation per-step number accuracy", ("recitation",), 3),
-    # SPEC 5a: the paper's statements about its pre-training, as one number per run
+    # design.md "Calibration": the paper's statements about its pre-training, as one
+    # number per run
     "precondition": Score("the pre-training's precondition: the lowest of pointing after "
                           "the first stage and pointing, recitation and do-nothing "
                           "(number and gesture) after the last",

@@ -3,17 +3,20 @@
 #
 # jcount renders the robot's camera: white table-tennis balls on a black table (5 rows x
 # 11 columns), the trigger line at the right edge, and the iCub's hand pointing at a
-# column of the lowest row (SPEC sections 2-3, paper Fig. 2c-e). This notebook draws a few
-# frames and the targets each skill asks for on one layout.
+# column of the lowest row (design.md "The scene", "Skills", paper Fig. 2c-e). This
+# notebook draws a few frames and the targets each skill asks for on one layout.
 
 # %%
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
+import jcount
 from jcount import skills
 from jcount.scene import layouts, postures, render
 from jcount.scene.sheet import sheet_images
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
 scene = render.make_scene()
 frames = sheet_images(seed=0)

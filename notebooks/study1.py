@@ -10,7 +10,10 @@
 # %%
 from IPython.display import Markdown, display
 
+import jcount
 from jcount import report
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
 found = report.committed_run("study1")
 have = found is not None

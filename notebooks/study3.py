@@ -1,7 +1,10 @@
 # %% [markdown]
 # # Study 3, from its committed results
 #
-# Study 3: skills 1-3 plus one counting sub-batch per iteration drawn from a schedule over training progress, at several training lengths L in one program; the analysis uses the L whose mean accuracy over skills 4-6 is closest to the children's 70 % (paper Figs. 8, 11-14).
+# Study 3: skills 1-3 plus one counting sub-batch per iteration drawn from a schedule over
+# training progress, at several training lengths L: a coarse grid in one program, then a
+# finer one where the mean accuracy over skills 4-6 crosses the children's 70 %; the
+# analysis uses the L closest to 70 % (paper Figs. 8, 11-14).
 #
 # This notebook reads only `results/study3/` (written by
 # `jcount study 3 --seeds 30 --scale paper`), recomputes the statistics (the report
@@ -10,7 +13,10 @@
 # %%
 from IPython.display import Markdown, display
 
+import jcount
 from jcount import report
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
 found = report.committed_run("study3")
 have = found is not None
@@ -25,8 +31,10 @@ if have:
 
 # %%
 if have:
+    search = st["search"]
     for length, value in st["mean_counting_by_length"].items():
-        print(f"L = {length}: mean accuracy of skills 4-6 {value:.3f}")
+        phase = "coarse" if int(length) in search["coarse"] else "fine"
+        print(f"L = {length} ({phase}): mean accuracy of skills 4-6 {value:.3f}")
     print("chosen:", L, "(closest to the children's 70 %)")
 
 # %% [markdown]

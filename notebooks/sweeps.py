@@ -12,7 +12,10 @@ from pathlib import Path
 
 from IPython.display import Image, Markdown, display
 
+import jcount
 from jcount import sweep
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
 ROOT = Path("..") if Path("../results").exists() else Path(".")
 TABLE1 = {"network.filters": 7, "network.kernel": 3, "network.hidden3": 130,
@@ -72,7 +75,7 @@ show("phase2_full")
 show("quick")
 
 # %% [markdown]
-# ## The calibration of the pre-training (SPEC 5a): the precondition, not a finding
+# ## The calibration of the pre-training (design.md "Calibration"): the precondition
 # `jcount sweep sweeps/calibration.toml --out results/sweeps/calibration`: both
 # pre-trainings, 8 seeds, scored by the lowest of pointing after each pre-training and
 # recitation and do-nothing after the second. Every point's parts of that score:

@@ -16,8 +16,11 @@ from pathlib import Path
 work = Path(tempfile.mkdtemp())
 os.environ["JCOUNT_CACHE"] = str(work / "cache")
 
+import jcount
 from jcount import report, run, studies
 from jcount.config import NetworkConfig
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
 cfg = studies.study_config(2, "quick", eval_every=5, train_batches=10, test_batches=2,
                            network=NetworkConfig(filters=3, hidden3=16, hidden4=16))

@@ -1,7 +1,12 @@
-"""Fixtures shared by the test modules."""
+"""Fixtures shared by the test modules; the process-wide settings jcount is measured with
+(``jcount.configure()``), before any test computes."""
 import os
 
 import pytest
+
+import jcount
+
+jcount.configure()
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
-"""The unknowns that calibration sets (SPEC section 5a): training's hand feedback, the
-gesture targets' scaling, the optimizers, the rate multiplier; each checked by hand, and
-the fast path against the plain one."""
+"""The unknowns that calibration sets (design.md "Calibration"): training's hand feedback,
+the gesture targets' scaling, the optimizers, the rate multiplier; each checked by hand,
+and the fast path against the plain one."""
 import dataclasses
 
 import jax

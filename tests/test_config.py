@@ -122,11 +122,17 @@ def test_length_search_is_validated():
         with pytest.raises(JcountError, match=rf"main \(main\)\.refine: {message}"):
             dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=refine))
     with pytest.raises(JcountError, match="refine: refines a length search"):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=50))
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=50,
+                                                          lengths_per_program=0))
+    with pytest.raises(JcountError, match="lengths_per_program: splits a length search"):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=0))
+    with pytest.raises(JcountError, match=r"lengths_per_program: must be in 0\.\."):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=-1))
     # a stage without a length search writes no `lengths` (nor `refine`), so the digests
     # that key the cached pre-trained networks are what they were before the fields existed
-    assert not {"lengths", "refine"} & set(cfg.to_dict()["pretraining"][0])
-    assert {"lengths", "refine"} <= set(cfg.to_dict()["main"])
+    fields = {"lengths", "refine", "lengths_per_program"}
+    assert not fields & set(cfg.to_dict()["pretraining"][0])
+    assert fields <= set(cfg.to_dict()["main"])
 
 
 def _study_file(tmp_path, text):

@@ -5,6 +5,7 @@ import os
 import shlex
 import shutil
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -181,3 +182,25 @@ def test_results_get_the_users_umask(tmp_path):
     finally:
         os.umask(old)
     assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o640
+
+
+def test_import_changes_no_process_setting():
+    """`import jcount` (and its modules) leaves XLA_FLAGS and JAX's device count alone;
+    `jcount.configure()` sets them, and says so."""
+    code = ("import os, jax\n"
+            "import jcount, jcount.run, jcount.sweep, jcount.cli\n"
+            "assert 'XLA_FLAGS' not in os.environ, os.environ.get('XLA_FLAGS')\n"
+            "assert jax.config.jax_num_cpu_devices == -1\n"
+            "done = jcount.configure(devices=3)\n"
+            "assert done['devices'] == 3 and done['threefry_unrolled']\n"
+            "assert 'xla_cpu_multi_thread_eigen=false' in os.environ['XLA_FLAGS']\n"
+            "assert len(jax.devices()) == 3\n"
+            "import warnings\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always')\n"
+            "    jcount.configure(devices=3)\n"
+            "    assert not w\n"
+            "    jcount.configure(devices=2)\n"
+            "    assert 'already running with 3 device(s)' in str(w[-1].message)\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JCOUNT_DEVICES")}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)

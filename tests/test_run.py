@@ -20,7 +20,8 @@ def tiny(study=3, lengths=(2, 4), main=4, **net):
     cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
     shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
-    stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0)
+    stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0,
+                                lengths_per_program=0)
     if stage.schedule is not None:
         stage = dataclasses.replace(stage, lengths=lengths)
     return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
@@ -301,9 +302,10 @@ def test_resume_with_adam_state_equals_uninterrupted(cache, tmp_path):
 
 def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     """A coarse-then-fine search over coarse L = 2, 6 whose fine pick is L = 4: the fine
-    runs, a second program, equal the runs of L = 4 in the plain search over 2 and 4 (the
-    same pre-trained networks, training and test sets); a kill in the fine phase keeps the
-    coarse metrics and resumes to the same result."""
+    runs, a program of their own, equal the runs of L = 4 in the plain search over 2 and
+    4 (the same pre-trained networks, training and test sets); a kill in the fine phase
+    keeps the coarse metrics and resumes to the same result; one length per program
+    gives the same runs again."""
     from jcount import analysis
     picked = []
 
@@ -314,16 +316,16 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     cfg = tiny(lengths=(2, 6), main=6)
     cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=2))
     with pytest.raises(run.RunInterrupted):     # the coarse phase is 3 chunks, then 1 fine
-        run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=4)
-    ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
-    _, coarse, fine = run._search_files(ckpt)
-    assert coarse.exists() and fine.exists() and not ckpt.exists()
+        run.run_study(cfg, [0, 1], tmp_path / "a", progress=False, stop_after=4)
+    ckpt, _ = run._run_dir_checkpoint(tmp_path / "a", cfg, [0, 1])
+    assert [f.name for f in run._search_files(ckpt)[1:]] == ["checkpoint-fine0.npz",
+                                                             "part-coarse0.npz"]
     with pytest.raises(JcountError, match="holds a run in progress"):
-        run.run_study(cfg, [0, 1], tmp_path, progress=False)
-    summary = run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+        run.run_study(cfg, [0, 1], tmp_path / "a", progress=False)
+    summary = run.run_study(cfg, [0, 1], tmp_path / "a", resume=True, progress=False)
     assert picked == [([2, 6], 2)] * 2
-    assert not any(f.exists() for f in (ckpt, coarse, fine))
-    m, plain = _metrics(tmp_path), _metrics(study[0])
+    assert not any(f.exists() for f in run._search_files(ckpt))
+    m, plain = _metrics(tmp_path / "a"), _metrics(study[0])
     assert m["main/lengths"].tolist() == [2, 6, 2, 6, 4, 4]
     assert m["main/iterations"].tolist() == [0, 2, 4, 6]
     for L in (2, 4):
@@ -334,4 +336,12 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
         np.testing.assert_allclose(m["main/loss"][a, :4], plain["main/loss"][b], rtol=1e-6)
     assert np.isnan(m["main/accuracy"][4:, 3]).all() and (m["main/skills"][4:, 4:] == -1).all()
     assert summary["statistics"]["search"] == {"coarse": [2, 6], "refine": 2, "fine": [4]}
-    assert summary["length"] in (2, 4, 6)
+    # one length per program: the longest program's runs first, then the others in order
+    one = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1))
+    run.run_study(one, [0, 1], tmp_path / "b", progress=False)
+    split = _metrics(tmp_path / "b")
+    assert split["main/lengths"].tolist() == [6, 6, 2, 2, 4, 4]
+    order = [1, 3, 0, 2, 4, 5]
+    for key in ("main/accuracy", "main/skills"):
+        np.testing.assert_array_equal(split[key], m[key][order], err_msg=key)
+    np.testing.assert_allclose(split["main/loss"], m["main/loss"][order], rtol=1e-6)

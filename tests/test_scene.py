@@ -1,4 +1,4 @@
-"""Kinematics, camera, posture table and rendering (SPEC section 2)."""
+"""Kinematics, camera, posture table and rendering (design.md "The scene")."""
 import jax
 import jax.numpy as jnp
 import numpy as np

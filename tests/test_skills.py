@@ -1,4 +1,4 @@
-"""Targets of every skill, worked out by hand (SPEC section 3)."""
+"""Targets of every skill, worked out by hand (design.md "Skills")."""
 import jax.numpy as jnp
 import numpy as np
 import pytest

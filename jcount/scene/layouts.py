@@ -1,4 +1,5 @@
-"""Ball layouts and the data sets of a seed (paper, "Training description"; SPEC 2 and 6).
+"""Ball layouts and the data sets of a seed (paper, "Training description"; design.md "The
+scene", "The run").
 
 A layout is stored compactly as ``[11]`` int8: per column the row of its ball (0 = nearest
 the robot, 4 = farthest) or -1 for an empty column. At most one ball per column, so

@@ -1,7 +1,7 @@
 """How fast pointing is learned: gesture pre-training at the paper's rate, run past the
 paper's 2000 iterations, one seed.
 
-    python -m jcount.experiments.pace [--iterations 6000] [--seed 0]
+    python experiments/pace.py [--iterations 6000] [--seed 0]
 
 writes ``results/evidence/pace.json``: pointing's gesture accuracy every 50 iterations, and
 at the end the per-step gesture accuracy, the per-numerosity sequence accuracy and what
@@ -18,12 +18,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import jcount
 from jcount import learning, run, studies
 from jcount.config import UNCALIBRATED
-from jcount.experiments import write_result
 from jcount.scene import render
 from jcount.scene.postures import BASE
 from jcount.skills import SKILLS, nearest_posture
+
+from _common import write_result
 
 
 def measure(iterations: int, seed: int) -> dict:
@@ -72,6 +74,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/evidence/pace.json")
     args = ap.parse_args()
+    jcount.configure()
     result = measure(args.iterations, args.seed)
     write_result(args.out, result)
     print(json.dumps({k: result[k] for k in ("final_per_step_accuracy",

@@ -3,7 +3,7 @@ accuracy after the paper's 2000 iterations at eta_gest = 0.004 x each factor, tw
 Evidence for the pace question (docs/design.md, "Pre-training at the paper's pace"); it
 changes no default.
 
-    python -m jcount.experiments.rate [--factors 1,2,4,8] [--seeds 2] [--iterations 2000]
+    python experiments/rate.py [--factors 1,2,4,8] [--seeds 2] [--iterations 2000]
 
 writes ``results/evidence/rate.json``: per factor, pointing's gesture accuracy at every
 evaluation (mean over the seeds), per seed at the end, and the share of single pointing
@@ -19,10 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
+import jcount
 from jcount import run, studies
 from jcount.config import UNCALIBRATED
-from jcount.experiments import write_result
 from jcount.skills import SKILLS
+
+from _common import write_result
 
 
 def measure(factors, seeds, iterations: int) -> dict:
@@ -60,6 +62,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--out", default="results/evidence/rate.json")
     args = ap.parse_args()
+    jcount.configure()
     factors = [float(x) for x in args.factors.split(",")]
     result = measure(factors, range(args.seeds), args.iterations)
     write_result(args.out, result)

@@ -1,7 +1,8 @@
-"""Evidence for the batch reduction of the losses (SPEC section 5): gesture pre-training at
-the paper's rate (eta_gest 0.004), one seed, the batch's losses summed vs averaged.
+"""Evidence for the batch reduction of the losses (design.md "Learning"): gesture
+pre-training at the paper's rate (eta_gest 0.004), one seed, the batch's losses summed vs
+averaged.
 
-    python -m jcount.experiments.reduction [--iterations 2000] [--seed 0]
+    python experiments/reduction.py [--iterations 2000] [--seed 0]
 
 writes ``results/evidence/reduction.json``: pointing's gesture accuracy at every
 evaluation and the per-sequence gesture loss over the first and last 50 iterations."""
@@ -16,10 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
+import jcount
 from jcount import run, studies
 from jcount.config import UNCALIBRATED
-from jcount.experiments import write_result
 from jcount.skills import SKILLS
+
+from _common import write_result
 
 
 def compare(iterations: int, seed: int) -> dict:
@@ -55,6 +58,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="results/evidence/reduction.json")
     args = ap.parse_args()
+    jcount.configure()
     result = compare(args.iterations, args.seed)
     write_result(args.out, result)
     print(json.dumps(result, indent=2))

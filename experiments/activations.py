@@ -3,7 +3,7 @@
 paper's lengths and rates (the paper: after them the network points and recites "almost
 perfectly"), for each choice:
 
-    python -m jcount.experiments.activations [--seeds 1]
+    python experiments/activations.py [--seeds 1]
 
 writes ``results/evidence/activations.json``: pointing's gesture accuracy and
 recitation's number accuracy at the end of each pre-training, per activation choice."""
@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+import jcount
 from jcount import run, studies
 from jcount.config import UNCALIBRATED
 from jcount.config import NetworkConfig
-from jcount.experiments import write_result
 from jcount.skills import SKILLS
+
+from _common import write_result
 
 CHOICES = {  # (conv, hidden 3, hidden 4)
     "relu/relu/sigmoid": ("relu", "relu", "sigmoid"),
@@ -71,6 +73,7 @@ def main() -> None:
     ap.add_argument("--choices", nargs="*", default=list(CHOICES), choices=list(CHOICES))
     ap.add_argument("--out", default="results/evidence/activations.json")
     args = ap.parse_args()
+    jcount.configure()
     result = compare(args.choices, range(args.seeds))
     write_result(args.out, result)
 

@@ -1,4 +1,6 @@
-"""Small experiments whose results back a design choice (docs/design.md)."""
+"""What the evidence experiments share. Each experiment is a script whose result backs a
+design choice (docs/design.md), run from the repository's root as ``python
+experiments/NAME.py``; it writes ``results/evidence/NAME.json``."""
 from __future__ import annotations
 
 import json

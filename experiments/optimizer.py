@@ -1,15 +1,15 @@
 """Is plain SGD what sets the pace of gesture pre-training? The paper's 2000 iterations
-at its rate 0.004, once with jcount's SGD (SPEC section 5) and once with Adam (Kingma &
+at its rate 0.004, once with jcount's SGD (design.md "Learning") and once with Adam (Kingma &
 Ba 2015; beta1 0.9, beta2 0.999, epsilon 1e-7 as in Keras) at the same rate. The paper
 names its learning rates but not its optimizer; 0.001-0.004 are typical Adam rates.
 Everything else as in jcount (the same data, initialisation, losses, closed loop; the
 Number output is not trained). Evidence for the pace question (docs/design.md,
 "Pre-training at the paper's pace"); it changes no default and jcount trains with SGD.
 
-    python -m jcount.experiments.optimizer [--seeds 4] [--iterations 2000]
+    python experiments/optimizer.py [--seeds 4] [--iterations 2000]
         [--targets joint_limits]
 
-``--targets``: the gesture targets' scaling (``jcount.experiments.targets``; the default
+``--targets``: the gesture targets' scaling (``experiments/targets.py``; the default
 is jcount's, by the joint limits).
 
 writes ``results/evidence/optimizer.json``: per optimizer, pointing's gesture accuracy
@@ -27,13 +27,15 @@ import jax.numpy as jnp
 import numpy as np
 import tqdm
 
+import jcount
 from jcount import learning, run, studies
 from jcount.config import UNCALIBRATED
-from jcount.experiments import write_result
-from jcount.experiments.targets import gesture_summary, run_sgd, scalings, scene_with
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
 from jcount.skills import skill_id
+
+from _common import write_result
+from targets import gesture_summary, run_sgd, scalings, scene_with
 
 ADAM = (0.9, 0.999, 1e-7)  # beta1, beta2, epsilon
 
@@ -128,6 +130,7 @@ def main() -> None:
     ap.add_argument("--targets", default="joint_limits", choices=list(scalings()))
     ap.add_argument("--out", default="results/evidence/optimizer.json")
     args = ap.parse_args()
+    jcount.configure()
     result = measure(range(args.seeds), args.iterations, args.targets)
     write_result(args.out, result)
     print(json.dumps({k: v for k, v in result.items() if k in ("sgd", "adam")}))

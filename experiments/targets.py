@@ -1,14 +1,14 @@
-"""Does the precision the gesture targets demand set the pace of gesture pre-training?
-The paper's 2000 iterations at its rate, with the gesture targets (the 12 postures' joint
-angles) scaled three ways: by the joint limits (SPEC section 2, the default), and by the
-postures' own range per joint onto [0, 1] or onto [0.1, 0.9] (a min-max normalisation of
-the collected data, which the paper may have used: it does not say). The images, the
-hands and everything else stay as they are; the nearest-posture choice (the closed loop
-and the gesture accuracy) uses the same scaled table as the targets. Evidence for the
-pace question (docs/design.md, "Pre-training at the paper's pace"); it changes no
+"""Does the precision the gesture targets demand set the pace of gesture pre-training? The
+paper's 2000 iterations at its rate, with the gesture targets (the 12 postures' joint
+angles) scaled three ways: by the joint limits (design.md "The scene", the default), and
+by the postures' own range per joint onto [0, 1] or onto [0.1, 0.9] (a min-max
+normalisation of the collected data, which the paper may have used: it does not say). The
+images, the hands and everything else stay as they are; the nearest-posture choice (the
+closed loop and the gesture accuracy) uses the same scaled table as the targets. Evidence
+for the pace question (docs/design.md, "Pre-training at the paper's pace"); it changes no
 default.
 
-    python -m jcount.experiments.targets [--seeds 4] [--iterations 2000]
+    python experiments/targets.py [--seeds 4] [--iterations 2000]
 
 writes ``results/evidence/targets.json``: per scaling, the distance between neighbouring
 column postures, pointing's gesture accuracy at every evaluation (mean over the seeds),
@@ -25,11 +25,13 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+import jcount
 from jcount import run, studies
 from jcount.config import UNCALIBRATED
-from jcount.experiments import write_result
 from jcount.scene import kinematics, postures, render
 from jcount.skills import SKILLS
+
+from _common import write_result
 
 
 def _onto(table: np.ndarray, lo: float, hi: float) -> np.ndarray:
@@ -106,6 +108,7 @@ def main() -> None:
     ap.add_argument("--only", default="", help="comma-separated scaling names")
     ap.add_argument("--out", default="results/evidence/targets.json")
     args = ap.parse_args()
+    jcount.configure()
     names = [n for n in args.only.split(",") if n]
     result = measure(range(args.seeds), args.iterations, names)
     write_result(args.out, result)
