@@ -2,12 +2,16 @@
 through the main trainings is a precondition, design.md "Calibration"): Study 2's main
 training, its first 150 iterations, from the seeds' pre-trained networks (the calibrated
 defaults; the pre-training cache is used or filled), with Adam or SGD at the paper's
-rates and at twice them.
+rates and at twice them, and with the defaults' rates ramped up in steps (x0.1 for the
+first 50 iterations, x0.3 for the next 50; each step a stage of its own, so Adam's state
+starts fresh at each, and its evaluations use that stage's own fresh test layouts: an
+approximation of a warm-up that needs no new config value).
 
     python experiments/main_start.py [--seeds 4] [--iterations 150]
 
 writes ``results/evidence/main-start.json``: per variant, the mean over seeds of
-do-nothing's and recitation's number accuracy and pointing's gesture accuracy at every
+do-nothing's, recitation's and counting with pointing's number accuracy and pointing's
+gesture accuracy at every
 evaluation (every 50 iterations; 100 test layouts per skill and seed)."""
 from __future__ import annotations
 
@@ -18,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 import jcount
 from jcount import run, studies
 from jcount.skills import SKILLS
@@ -25,7 +31,9 @@ from jcount.skills import SKILLS
 from _common import write_result
 
 VARIANTS = {"adam x2 (the defaults)": {}, "adam x1": {"rate_scale": 1.0},
-            "sgd x2": {"optimizer": "sgd"}, "sgd x1": {"optimizer": "sgd", "rate_scale": 1.0}}
+            "sgd x2": {"optimizer": "sgd"}, "sgd x1": {"optimizer": "sgd", "rate_scale": 1.0},
+            "adam x2, ramped (x0.1, x0.3, then x1 of it)": {"ramp": (0.1, 0.3)}}
+STEP = 50   # iterations per ramp step (one evaluation interval)
 
 
 def compare(n_seeds: int, iterations: int) -> dict:
@@ -34,20 +42,33 @@ def compare(n_seeds: int, iterations: int) -> dict:
     params, _ = run.pretrain(base, seeds)
     out = {"seeds": seeds, "iterations": iterations, "variants": {}}
     for name, values in VARIANTS.items():
+        values = dict(values)
+        ramp = values.pop("ramp", ())
         cfg = dataclasses.replace(base, test_batches=10, **values)
         main = dataclasses.replace(cfg.main, iterations=iterations)
+        stages = [dataclasses.replace(main, name=f"{main.name}{i}", iterations=STEP,
+                                      eta_num=main.eta_num * f, eta_gest=main.eta_gest * f)
+                  for i, f in enumerate(ramp)]
+        stages.append(dataclasses.replace(main, iterations=iterations - STEP * len(ramp)))
         cfg = dataclasses.replace(cfg, main=main)
         t = time.time()
         with tempfile.TemporaryDirectory() as tmp:
-            _, m = run.run_stages(cfg, (main,), len(cfg.pretraining), seeds, params,
+            _, m = run.run_stages(cfg, tuple(stages), len(cfg.pretraining), seeds, params,
                                   ckpt_path=Path(tmp) / "ckpt.npz", digest="evidence",
                                   progress=False)
-        acc = m[main.name]["accuracy"][:, :, 0]           # [seed, point, skill, n, metric]
+        # every stage's evaluations after its first point (the previous stage's last)
+        accs, its, offset = [], [], 0
+        for k, st in enumerate(stages):
+            a, i = m[st.name]["accuracy"][:, :, 0], m[st.name]["iterations"]
+            first = 0 if k == 0 else 1
+            accs.append(a[:, first:])
+            its += [int(x) + offset for x in i[first:]]
+            offset += st.iterations
+        acc = np.concatenate(accs, axis=1)                # [seed, point, skill, n, metric]
         row = {s: [round(float(acc[:, p, SKILLS.index(s), :, 2 if s == "pointing" else 0]
                                .mean()), 3) for p in range(acc.shape[1])]
-               for s in ("do_nothing", "pointing", "recitation")}
-        out["variants"][name] = {"iterations": m[main.name]["iterations"].tolist(), **row,
-                                 "wall_s": round(time.time() - t, 1)}
+               for s in ("do_nothing", "pointing", "recitation", "count_point")}
+        out["variants"][name] = {"iterations": its, **row, "wall_s": round(time.time() - t, 1)}
     return out
 
 
