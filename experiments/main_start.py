@@ -2,7 +2,8 @@
 through the main trainings is a precondition, design.md "Calibration"): Study 2's main
 training, its first 150 iterations, from the seeds' pre-trained networks (the calibrated
 defaults; the pre-training cache is used or filled), with Adam or SGD at the paper's
-rates and at twice them, and with the defaults' rates ramped up in steps (x0.1 for the
+rates and at twice them, with skills 1-3 and none or one of the counting skills (which
+sub-batch does it), and with the defaults' rates ramped up in steps (x0.1 for the
 first 50 iterations, x0.3 for the next 50; each step a stage of its own, so Adam's state
 starts fresh at each, and its evaluations use that stage's own fresh test layouts: an
 approximation of a warm-up that needs no new config value).
@@ -32,7 +33,13 @@ from _common import write_result
 
 VARIANTS = {"adam x2 (the defaults)": {}, "adam x1": {"rate_scale": 1.0},
             "sgd x2": {"optimizer": "sgd"}, "sgd x1": {"optimizer": "sgd", "rate_scale": 1.0},
-            "adam x2, ramped (x0.1, x0.3, then x1 of it)": {"ramp": (0.1, 0.3)}}
+            "adam x2, ramped (x0.1, x0.3, then x1 of it)": {"ramp": (0.1, 0.3)},
+            # the ablation: skills 1-3 with none or one of the counting skills
+            "adam x2, skills 1-3 only": {"skills": ()},
+            "adam x2, skills 1-3 + count_point": {"skills": ("count_point",)},
+            "adam x2, skills 1-3 + count_nopoint": {"skills": ("count_nopoint",)},
+            "adam x2, skills 1-3 + puppet": {"skills": ("puppet",)}}
+KEPT = ("do_nothing", "pointing", "recitation")
 STEP = 50   # iterations per ramp step (one evaluation interval)
 
 
@@ -44,8 +51,11 @@ def compare(n_seeds: int, iterations: int) -> dict:
     for name, values in VARIANTS.items():
         values = dict(values)
         ramp = values.pop("ramp", ())
+        counting = values.pop("skills", None)
         cfg = dataclasses.replace(base, test_batches=10, **values)
         main = dataclasses.replace(cfg.main, iterations=iterations)
+        if counting is not None:
+            main = dataclasses.replace(main, skills=KEPT + counting)
         stages = [dataclasses.replace(main, name=f"{main.name}{i}", iterations=STEP,
                                       eta_num=main.eta_num * f, eta_gest=main.eta_gest * f)
                   for i, f in enumerate(ramp)]
