@@ -749,8 +749,10 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
     out = Path(out)
     check_out_dir(out, cfg, seeds, resume)
     ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
+    # a length search in programs keeps one checkpoint per program (``_train_lengths``)
+    in_programs = bool(cfg.main.refine or cfg.main.lengths_per_program)
     ckpt = (read_checkpoint(ckpt_path, digest, study_runs(cfg.main, seeds), cfg, (cfg.main,))
-            if resume and ckpt_path.exists() else None)
+            if resume and not in_programs and ckpt_path.exists() else None)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -760,7 +762,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
-    if cfg.main.refine or cfg.main.lengths_per_program:
+    if in_programs:
         main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
                               progress=progress, stop_after=stop_after)
     else:
