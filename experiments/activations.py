@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import run, studies
+from jcount import data, studies, training
 from jcount.config import UNCALIBRATED
 from jcount.config import NetworkConfig
 from jcount.skills import SKILLS
@@ -41,9 +41,9 @@ def compare(names, seeds) -> dict:
                             hidden4_activation=h4)
         cfg = studies.pretraining_config("paper", network=net, **UNCALIBRATED)
         t = time.time()
-        params = run.init_params(cfg, run.seed_keys(seeds))
+        params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:
-            _, m = run.run_stages(cfg, cfg.pretraining, 0, list(seeds), params,
+            _, m = training.run_stages(cfg, cfg.pretraining, 0, list(seeds), params,
                                   digest="evidence", ckpt_path=Path(tmp) / "ckpt.npz",
                                   progress=True)
         res = {"wall_s": None}

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import run, studies
+from jcount import cache, studies, training
 from jcount.skills import SKILLS
 
 from _common import write_result
@@ -46,7 +46,7 @@ STEP = 50   # iterations per ramp step (one evaluation interval)
 def compare(n_seeds: int, iterations: int) -> dict:
     seeds = list(range(n_seeds))
     base = studies.study_config(2, "paper")
-    params, _ = run.pretrain(base, seeds)
+    params, _ = cache.pretrain(base, seeds)
     out = {"seeds": seeds, "iterations": iterations, "variants": {}}
     for name, values in VARIANTS.items():
         values = dict(values)
@@ -63,7 +63,7 @@ def compare(n_seeds: int, iterations: int) -> dict:
         cfg = dataclasses.replace(cfg, main=main)
         t = time.time()
         with tempfile.TemporaryDirectory() as tmp:
-            _, m = run.run_stages(cfg, tuple(stages), len(cfg.pretraining), seeds, params,
+            _, m = training.run_stages(cfg, tuple(stages), len(cfg.pretraining), seeds, params,
                                   ckpt_path=Path(tmp) / "ckpt.npz", digest="evidence",
                                   progress=False)
         # every stage's evaluations after its first point (the previous stage's last)

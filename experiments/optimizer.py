@@ -28,7 +28,7 @@ import numpy as np
 import tqdm
 
 import jcount
-from jcount import learning, run, studies
+from jcount import data, devices, learning, programs, studies
 from jcount.config import UNCALIBRATED
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
@@ -75,7 +75,7 @@ def adam_chunk(cfg, stage, lr: float):
                                             jnp.arange(cfg.eval_every))
         return params, (m, v, t)
 
-    return jax.jit(lambda params, moments, train, start, scene: run.over_seeds(
+    return jax.jit(lambda params, moments, train, start, scene: devices.over_seeds(
         one, (params, moments, train, start), scene))
 
 
@@ -83,17 +83,17 @@ def train_adam(cfg, stage, seeds, lr: float, scene: render.Scene):
     """Adam on ``stage`` for ``seeds``; pointing's and do-nothing's gesture accuracy on
     the stage's standard test set at iteration 0 and every ``eval_every``: [seed, point,
     skill]."""
-    keys = run.seed_keys(seeds)
+    keys = data.seed_keys(seeds)
     n = len(seeds)
-    train = run.training_sets(cfg, keys)
-    params = run.init_params(cfg, keys)
+    train = data.training_sets(cfg, keys)
+    params = data.init_params(cfg, keys)
     zeros = {k: jax.tree.map(jnp.zeros_like, v) for k, v in params.items()
              if k not in learning.NUMBER_LAYERS}
     moments = (zeros, zeros, jnp.zeros((n,), jnp.float32))
-    test = run.test_sets(cfg, keys, 0)["all"]
-    images = run.render_tests()(scene, test)
-    evaluate = run.make_evaluate(cfg)
-    knobs = run.config_knobs(cfg, n)
+    test = data.test_sets(cfg, keys, 0)["all"]
+    images = programs.render_tests()(scene, test)
+    evaluate = programs.make_evaluate(cfg)
+    knobs = programs.config_knobs(cfg, n)
     on = jnp.ones((n,), bool)
     chunk = adam_chunk(cfg, stage, lr)
     gest = lambda p: np.asarray(evaluate(p, scene, test, images, on, knobs))[..., 2].mean(-1)

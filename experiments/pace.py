@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import learning, run, studies
+from jcount import data, learning, studies, training
 from jcount.config import UNCALIBRATED
 from jcount.scene import render
 from jcount.scene.postures import BASE
@@ -32,15 +32,15 @@ def measure(iterations: int, seed: int) -> dict:
     cfg = studies.pretraining_config("paper", **UNCALIBRATED)
     stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(cfg, pretraining=(stage,))
-    p0 = run.init_params(cfg, run.seed_keys([seed]))
+    p0 = data.init_params(cfg, data.seed_keys([seed]))
     with tempfile.TemporaryDirectory() as tmp:
-        params, m = run.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
+        params, m = training.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
                                    ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
     m = m[stage.name]
     point = m["accuracy"][0, :, 0, SKILLS.index("pointing"), :, 2].mean(-1)
     params = jax.tree.map(lambda a: a[0], params)
     scene = render.make_scene()
-    test = run.test_sets(cfg, run.seed_keys([seed]), 0)["all"]
+    test = data.test_sets(cfg, data.seed_keys([seed]), 0)["all"]
     ok, pairs = [], []
     for b in range(test.columns.shape[1]):
         lay = jax.tree.map(lambda a, b=b: a[0, b], test)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import run, studies
+from jcount import data, studies, training
 from jcount.config import UNCALIBRATED
 from jcount.skills import SKILLS
 
@@ -36,9 +36,9 @@ def measure(factors, seeds, iterations: int) -> dict:
                                     eta_gest=base.pretraining[0].eta_gest * f)
         cfg = dataclasses.replace(base, pretraining=(stage,))
         t = time.time()
-        params = run.init_params(cfg, run.seed_keys(seeds))
+        params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:
-            _, m = run.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
+            _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
         point = m["accuracy"][:, :, 0, SKILLS.index("pointing"), :, 2].mean(-1)  # [S, P]

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import run, studies
+from jcount import data, studies, training
 from jcount.config import UNCALIBRATED
 from jcount.skills import SKILLS
 
@@ -32,9 +32,9 @@ def compare(iterations: int, seed: int) -> dict:
         stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
         cfg = dataclasses.replace(cfg, pretraining=(stage,))
         t = time.time()
-        params = run.init_params(cfg, run.seed_keys([seed]))
+        params = data.init_params(cfg, data.seed_keys([seed]))
         with tempfile.TemporaryDirectory() as tmp:
-            _, m = run.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
+            _, m = training.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
         acc = m["accuracy"][0, :, 0]                                  # [point, skill, n, 3]

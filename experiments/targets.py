@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import run, studies
+from jcount import data, studies, training
 from jcount.config import UNCALIBRATED
 from jcount.scene import kinematics, postures, render
 from jcount.skills import SKILLS
@@ -56,9 +56,9 @@ def scene_with(table: np.ndarray) -> render.Scene:
 def run_sgd(cfg, stage, seeds, scene: render.Scene):
     """``stage`` for ``seeds`` with jcount's SGD and ``scene``'s gesture targets: the
     gesture accuracy on the standard test set [seed, point, skill], and the metrics."""
-    params = run.init_params(cfg, run.seed_keys(seeds))
+    params = data.init_params(cfg, data.seed_keys(seeds))
     with tempfile.TemporaryDirectory() as tmp:
-        _, m = run.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
+        _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
                               ckpt_path=Path(tmp) / "ckpt.npz", progress=True,
                               scene=scene)
     m = m[stage.name]

@@ -20,16 +20,16 @@ from scipy import stats
 
 from jcount import JcountError
 from jcount.config import Config
-from jcount.io import read_json
+from jcount.files import read_run_config
+from jcount.io import load_npz, read_json
+from jcount.metrics import METRICS, TEST_SETS, run_lengths
 from jcount.skills import COUNTING, SKILLS
 from jcount.studies import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 
 LABELS = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
           "puppet": "counting with a pointing puppet"}
-SETS = ("all", "close", "far")
-# evaluation.METRICS (not imported: analysis reads files and needs no JAX); files
-# written before the per-step accuracies hold only the first three
-METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
+SETS = TEST_SETS
+# files written before the per-step accuracies hold only the first three METRICS
 SMALL, LARGE = slice(0, 5), slice(5, 10)     # numerosities 1-5 and 6-10
 
 
@@ -173,11 +173,9 @@ def load_run(path: str | Path) -> Run:
         if not (path / name).exists():
             raise JcountError(f"{path} holds no run: {name} is missing (a study writes "
                               f"it; run `jcount study N --out {path}` first)")
-    from jcount.run import read_run_config
     cfg, seeds = read_run_config(path / "config.toml")
     if cfg.main is None:
         raise JcountError(f"{path} is a pre-training, not a study (no main stage)")
-    from jcount.run import load_npz, run_lengths
     z = load_npz(path / "metrics.npz", "metrics file",
                  "this run's results are damaged: rerun its command (jcount study ... "
                  "--out NEW) into a fresh folder; cached pre-training is reused")

@@ -15,23 +15,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount import run, studies
+from jcount import data, programs, studies
+from jcount.cost import flops_per_iteration
 from jcount.scene import render
 
 
 def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
                 seed_batch: int | None = None) -> tuple[float, float]:
     """(compile + first call seconds, seconds per chunk of ``cfg.eval_every`` iterations)."""
-    keys = run.seed_keys(range(n_seeds))
-    params = run.init_params(cfg, keys)
-    train = run.training_sets(cfg, keys)
+    keys = data.seed_keys(range(n_seeds))
+    params = data.init_params(cfg, keys)
+    train = data.training_sets(cfg, keys)
     scene = render.make_scene(cfg.targets)
-    chunk = run.make_chunk(cfg, stage, path, seed_batch)
-    opt_state = run.init_opt_state(cfg, params)
+    chunk = programs.make_chunk(cfg, stage, path, seed_batch)
+    opt_state = programs.init_opt_state(cfg, params)
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
     sched = jnp.zeros((2, 3), jnp.float32)
     lengths = jnp.full((n_seeds,), stage.iterations, jnp.int32)
-    knobs = run.config_knobs(cfg, n_seeds)
+    knobs = programs.config_knobs(cfg, n_seeds)
     call = lambda out, start: chunk(out[0], out[1], scene, train, jnp.int32(start), etas,
                                     keys.schedule, sched, lengths, knobs)
     t = time.perf_counter()
@@ -50,58 +51,20 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
 
 
 def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
-    keys = run.seed_keys(range(n_seeds))
-    params = run.init_params(cfg, keys)
-    tests = run.test_sets(cfg, keys, 0)["all"]
+    keys = data.seed_keys(range(n_seeds))
+    params = data.init_params(cfg, keys)
+    tests = data.test_sets(cfg, keys, 0)["all"]
     scene = render.make_scene(cfg.targets)
-    evaluate = run.make_evaluate(cfg)
+    evaluate = programs.make_evaluate(cfg)
     mask = jnp.ones((n_seeds,), bool)
-    knobs = run.config_knobs(cfg, n_seeds)
-    images = run.render_tests()(scene, tests)       # once per stage in a run
+    knobs = programs.config_knobs(cfg, n_seeds)
+    images = programs.render_tests()(scene, tests)       # once per stage in a run
     jax.block_until_ready(evaluate(params, scene, tests, images, mask, knobs))
     t = time.perf_counter()
     for _ in range(repeats):
         out = evaluate(params, scene, tests, images, mask, knobs)
     jax.block_until_ready(out)
     return (time.perf_counter() - t) / repeats
-
-
-def _encoder_macs(net, h: int, w: int) -> int:
-    """Multiply-adds of conv + Hidden 3 for an h x w image region."""
-    ch, cw = h - net.kernel + 1, w - net.kernel + 1
-    cells = (ch // net.pool) * (cw // net.pool)
-    return ch * cw * net.filters * net.kernel ** 2 + cells * net.filters * net.hidden3
-
-
-def flops_per_iteration(cfg, n_sequences: int, path: str) -> float:
-    """FLOPs (2 x multiply-adds; backward counted as 2x forward) of one SGD iteration, from
-    the shapes of what each path computes: the encoder and the recurrent part."""
-    from jcount import network
-    from jcount.scene import camera
-    net = cfg.network
-    k, p, f, h3, h4 = net.kernel, net.pool, net.filters, net.hidden3, net.hidden4
-    steps = n_sequences * 15
-    full = _encoder_macs(net, camera.HEIGHT, camera.WIDTH)
-    heads = steps * h4 * (network.N_WORDS + network.N_JOINTS)
-    if path == "plain":  # every step's frame encoded; Hidden 4 from [Hidden 3, triggers]
-        return 6.0 * (steps * full + steps * h4 * (h3 + 2 + h4) + heads)
-    frames = 10 * network.N_VARIANTS
-    table = frames * h3 * h4 + steps * h4 * h4 + heads          # G, the recurrence, heads
-    if path == "variants":
-        return 6.0 * (frames * full + table)
-    line_box, hand_boxes, joint = network.variant_boxes(net)
-    hands, nr, nc, _ = network._hand_windows(net)
-
-    def conv(rows, cols):  # conv over an overlay's crop (its window of cells)
-        return (rows * p) * (cols * p) * f * k * k
-
-    def dot(box):  # the matmul over the overlay's own box of cells
-        return (box[1] - box[0]) * (box[3] - box[2]) * f * h3
-    corr = sum(conv(nr, nc) + dot(hand_boxes[h]) for h in hands)
-    for box in [line_box] + [b for _, b in joint]:
-        if box is not None:
-            corr += conv(box[1] - box[0], box[3] - box[2]) + dot(box)
-    return 6.0 * (10 * (full + corr) + table)
 
 
 def peak_gflops(n: int = 2048, repeats: int = 3) -> float:

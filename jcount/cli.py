@@ -52,12 +52,12 @@ def default_out(study, scale: str) -> str:
 
 
 def _cmd_pretrain(args: argparse.Namespace) -> None:
-    from jcount import io, run, studies
+    from jcount import cache, io, run, studies
     cfg = studies.pretraining_config(args.scale)
     out = args.out or f"results/pretrain-{args.scale}"
     io.writable_path(f"{out}/summary.json", "--out")
     seeds = list(range(args.seeds))
-    _, metrics = run.pretrain(cfg, seeds, progress=not args.quiet)
+    _, metrics = cache.pretrain(cfg, seeds, progress=not args.quiet)
     summary = run.write_pretraining(out, cfg, seeds, metrics)
     for stage in cfg.pretraining:
         acc = summary[stage.name]
@@ -66,7 +66,7 @@ def _cmd_pretrain(args: argparse.Namespace) -> None:
             f"{k} number {acc['number'][k]:.3f} gesture {acc['gesture'][k]:.3f}"
             for k in skills))
     print(f"wrote {out}/config.toml, metrics.npz, summary.json; the pre-trained networks "
-          f"are in {run.cache_dir() / 'pretrained' / cfg.pretraining_key()}")
+          f"are in {cache.cache_dir() / 'pretrained' / cfg.pretraining_key()}")
 
 
 def _cmd_study(args: argparse.Namespace) -> None:

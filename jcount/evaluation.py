@@ -14,32 +14,32 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount import learning, network
+from jcount import encoders, learning
 from jcount.config import NetworkConfig
+from jcount.metrics import METRICS
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
 from jcount.skills import SKILLS, nearest_posture
 
-METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
 ALL_SKILLS = np.arange(len(SKILLS), dtype=np.int32)   # numpy: importing starts no backend
 
 
 def batch_correct(params, net: NetworkConfig, scene: render.Scene, layouts: Layouts,
-                  balls: jax.Array | None = None, path: str = "local"):
+                  balls: jax.Array | None = None, encoder: str = "local"):
     """[6 skills, L layouts, 5 metrics] (1/0, or per step the fraction right) for the
     layouts [L, 11] under every skill
-    (no gradients); ``balls``: their ball images, if rendered already. ``path``: "local"
-    keeps only each step's decisions (``network.decisions``); "plain" or "variants" run
-    the training path's unroll and read them from its outputs."""
+    (no gradients); ``balls``: their ball images, if rendered already. ``encoder``: "local"
+    keeps only each step's decisions (``encoders.decisions``); "plain" or "variants" run
+    that encoder's unroll and read them from its outputs."""
     batch = learning.Batch(layouts, ALL_SKILLS)
     seqs = learning.sequences(batch)
     tg = seqs.targets
     if balls is None:
         balls = learning.ball_images(scene, layouts)
-    if path == "local":
-        said, pointed = network.decisions(params, net, scene, balls, seqs)
+    if encoder == "local":
+        said, pointed = encoders.decisions(params, net, scene, balls, seqs)
     else:
-        out = network.unroll(params, net, scene, balls, seqs, path=path)
+        out = encoders.unroll(params, net, scene, balls, seqs, encoder=encoder)
         said = jnp.argmax(out.logits, axis=-1)                            # [B, 15]
         pointed = nearest_posture(out.gesture, scene.gestures)            # [B, 15]
     words, points = said == tg.number, pointed == tg.gesture            # [B, 15]

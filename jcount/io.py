@@ -1,13 +1,16 @@
-"""Files: atomic writes (results already on disk are never half-overwritten), and
-reading TOML with errors that name the file."""
+"""Files: atomic writes (results already on disk are never half-overwritten), reading
+TOML, JSON and .npz with errors that name the file, and JSON-safe values."""
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
 import tomllib
+
+import numpy as np
 
 from jcount import JcountError
 
@@ -92,3 +95,36 @@ def read_json(path: str | os.PathLike, what: str = ""):
     it."""
     import json
     return _read(path, what, json.loads, (json.JSONDecodeError, UnicodeDecodeError), "JSON")
+
+
+def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def load_npz(path: Path, what: str, advice: str = "delete it to start over"
+             ) -> dict[str, np.ndarray]:
+    """The arrays of the .npz file at ``path``; a missing, truncated or foreign file is a
+    ``JcountError`` naming it, with ``advice`` (what the user can do about it)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if not hasattr(z, "files"):
+                raise ValueError("a single array, not an .npz archive")
+            return {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise JcountError(f"{what} {path} does not exist") from None
+    except Exception as e:  # noqa: BLE001  (BadZipFile, ValueError, OSError, EOFError...)
+        # numpy's own text may advise loading the file with pickles allowed: not ours
+        raise JcountError(f"{what} {path} is corrupt, cut short or not a jcount .npz file "
+                          f"({type(e).__name__}); {advice}") from None
+
+
+def json_safe(x):
+    if isinstance(x, dict):
+        return {k: json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x

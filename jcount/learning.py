@@ -15,7 +15,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jcount import network
+from jcount import encoders, network
+from jcount.encoders.conv import materialize
 from jcount.config import NetworkConfig
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
@@ -47,8 +48,8 @@ def sequences(batch: Batch) -> network.Sequences:
 
 def ball_images(scene: render.Scene, layouts: Layouts) -> jax.Array:
     """[L, H, W] the noisy ball image of each layout (materialized: each hand's crop would
-    otherwise draw its pixels' noise again, ``network.materialize``)."""
-    return network.materialize(
+    otherwise draw its pixels' noise again, ``encoders.conv.materialize``)."""
+    return materialize(
         jax.vmap(render.render_balls, (None, 0, 0))(scene, layouts.columns, layouts.keys))
 
 
@@ -61,11 +62,11 @@ def sequence_losses(out: network.Outputs, tg: Targets, scene: render.Scene):
 
 
 def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
-           reduction: str = "sum", path: str = "local", feedback: str = "closed"
+           reduction: str = "sum", encoder: str = "local", feedback: str = "closed"
            ) -> tuple[Losses, network.Outputs]:
     seqs = sequences(batch)
-    out = network.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
-                         path=path, feedback=feedback)
+    out = encoders.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
+                          encoder=encoder, feedback=feedback)
     ce, sse = sequence_losses(out, seqs.targets, scene)
     reduce = jnp.sum if reduction == "sum" else jnp.mean
     return Losses(reduce(ce), reduce(sse)), out
@@ -109,7 +110,7 @@ def _adam_direction(state: dict, g, t):
 
 def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
                batch: Batch, etas: jax.Array, *, train_number: bool = True,
-               reduction: str = "sum", path: str = "local", grad_mask: dict | None = None,
+               reduction: str = "sum", encoder: str = "local", grad_mask: dict | None = None,
                optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed"):
     """One update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, opt_state,
     losses).
@@ -117,8 +118,8 @@ def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
     With ``train_number`` False (gesture pre-training) only the gesture loss trains, and
     the Number output layer is not touched at all, so it stays bitwise unchanged (such a
     stage has no number rate: config checks eta_num = 0). ``grad_mask`` ({layer: {leaf:
-    0/1}}, ``network.width_mask``): a padded network's padding is not updated."""
-    loss = lambda p: losses(p, net, scene, batch, reduction, path, feedback)[0]
+    0/1}}, ``padding.width_mask``): a padded network's padding is not updated."""
+    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback)[0]
     if optimizer == "adam":
         t = opt_state["step"] + 1
         if train_number:

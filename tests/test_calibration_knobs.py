@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, learning, network, run
+from jcount import JcountError, encoders, learning, network, training
 from jcount.config import UNCALIBRATED, Config
 from jcount.scene import postures, render
 from jcount.skills import SKILLS
@@ -22,7 +22,7 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     seqs = learning.sequences(batch)
     params = _lively(network.init_params(jax.random.key(3), SMALL))
     balls = learning.ball_images(scene, batch.layouts)
-    out = network.unroll(params, SMALL, scene, balls, seqs, feedback="teacher")
+    out = encoders.unroll(params, SMALL, scene, balls, seqs, feedback="teacher")
     tg = seqs.targets
     hand, gesture = np.asarray(out.hand), np.asarray(tg.gesture)
     assert np.all(hand[:, 0] == render.NO_HAND)
@@ -35,7 +35,7 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     cols = np.flatnonzero(np.asarray(batch.layouts.columns[3]) >= 0)
     assert hand[i].tolist() == [11, *cols.tolist(), *[11] * (14 - len(cols))]
     # closed feedback draws another hand for this network
-    closed = network.unroll(params, SMALL, scene, balls, seqs)
+    closed = encoders.unroll(params, SMALL, scene, balls, seqs)
     assert not np.array_equal(np.asarray(closed.hand), hand)
 
 
@@ -174,6 +174,6 @@ def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
     assert len(keys | {cfg.pretraining_key()}) == 6
     from jcount import studies
     pre = studies.pretraining_config("quick", **UNCALIBRATED)
-    assert run.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
+    assert training.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
     doubled = dataclasses.replace(pre, rate_scale=2.0)
-    assert run.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)
+    assert training.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)

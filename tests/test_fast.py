@@ -5,12 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import network, run
+from jcount import data, devices, network, programs
 from jcount.config import NetworkConfig
+from jcount.encoders import conv, local, loop
 from jcount.scene import render
 
 
-@pytest.mark.parametrize("activation", network.MONOTONE)
+@pytest.mark.parametrize("activation", conv.MONOTONE)
 @pytest.mark.parametrize("kernel, pool", [(3, 2), (4, 3)])
 def test_conv_pool_equals_lax_conv(activation, kernel, pool):
     net = NetworkConfig(filters=3, kernel=kernel, pool=pool, conv_activation=activation)
@@ -21,9 +22,9 @@ def test_conv_pool_equals_lax_conv(activation, kernel, pool):
 
     def loss(fn):
         return lambda p: jnp.sum(fn(p, net, images) * ct)
-    np.testing.assert_allclose(network._fast_pooled(params, net, images),
+    np.testing.assert_allclose(conv.fast_pooled(params, net, images),
                                network._pooled(params, net, images), rtol=1e-6, atol=1e-6)
-    g_fast = jax.grad(loss(network._fast_pooled))(params)["conv"]
+    g_fast = jax.grad(loss(conv.fast_pooled))(params)["conv"]
     g_ref = jax.grad(loss(network._pooled))(params)["conv"]
     for name in ("w", "b"):
         scale = float(jnp.abs(g_ref[name]).max())
@@ -36,13 +37,13 @@ def test_phase_max_takes_the_first_tied_phase_and_keeps_nans():
     pixel makes its cells NaN, as a max would: the variadic reduce is order-free."""
     w = jnp.ones((3, 3, 2))
     x = jnp.ones((1, 8, 10))
-    best, arg = network._phase_max(w, x, 3, 2, 3, 4)
+    best, arg = conv._phase_max(w, x, 3, 2, 3, 4)
     np.testing.assert_array_equal(best, 9.0)
     np.testing.assert_array_equal(arg, 0)
     ramp = jnp.broadcast_to(jnp.arange(10.0), (1, 8, 10))     # the right column wins
-    _, arg = network._phase_max(w, ramp, 3, 2, 3, 4)
+    _, arg = conv._phase_max(w, ramp, 3, 2, 3, 4)
     np.testing.assert_array_equal(arg, 1)
-    best, _ = network._phase_max(w, x.at[0, 4, 5].set(jnp.nan), 3, 2, 3, 4)
+    best, _ = conv._phase_max(w, x.at[0, 4, 5].set(jnp.nan), 3, 2, 3, 4)
     # pixel (4, 5) lies under the taps of pooled rows 1-2 and columns 1-2
     expect = np.zeros((3, 4), bool)
     expect[1:3, 1:3] = True
@@ -58,7 +59,7 @@ def test_closed_loop_backward_equals_autodiff():
     U = jax.random.normal(ku, (width, width))
     wg, bg = 3.0 * jax.random.normal(kw, (width, 7)), jax.random.normal(kb, (7,))
     gestures = render.make_scene().gestures
-    rows = 24 + len(network.PAIRS)           # one layout's single-hand and pair frames
+    rows = 24 + len(local.PAIRS)           # one layout's single-hand and pair frames
     G = jax.random.normal(kg, (rows, width))
     row0 = jnp.asarray([0, 12, 0, 12, 12])
     pair0 = jnp.full((batch,), 24)
@@ -70,16 +71,16 @@ def test_closed_loop_backward_equals_autodiff():
     args = (wg, bg, gestures, row0, pair0, hands, "sigmoid")
 
     def fast(G, c, U):
-        hs, _ = network.closed_loop(G, c, U, *args)
+        hs, _ = loop.closed_loop(G, c, U, *args)
         return jnp.sum(hs * ct)
 
     def plain(G, c, U):
-        (hs, _), _ = network._closed_loop_fwd(G, c, U, *args)
+        (hs, _), _ = loop._closed_loop_fwd(G, c, U, *args)
         return jnp.sum(hs * ct)
-    own = np.asarray(network.closed_loop(G, c, U, *args)[1])
+    own = np.asarray(loop.closed_loop(G, c, U, *args)[1])
     assert len(np.unique(own)) >= 3
     np.testing.assert_array_equal(own[:, 4], np.arange(15) % 12)    # given, not closed
-    _, _, used = network._scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
+    _, _, used = loop._scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
                                     jax.nn.sigmoid, lambda h, o, r, s: (h, o, r))
     assert (np.asarray(used) >= 24).any(), "some steps must show two hands"
     for a, b in zip(jax.grad(fast, (0, 1, 2))(G, c, U), jax.grad(plain, (0, 1, 2))(G, c, U)):
@@ -92,7 +93,7 @@ def test_over_seeds_pads_and_shards():
 
     def f(x, shared):
         return x["a"] * shared + x["k"], jnp.sum(x["a"])
-    got = jax.jit(lambda xs: run.over_seeds(f, xs, jnp.float32(2.0)))(xs)
+    got = jax.jit(lambda xs: devices.over_seeds(f, xs, jnp.float32(2.0)))(xs)
     want = jax.lax.map(lambda x: f(x, 2.0), xs)
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_array_equal(a, b)
@@ -102,11 +103,11 @@ def test_materialize_is_the_identity():
     """Values (a NaN first element included) and gradients pass through unchanged."""
     x = jnp.arange(12.0).reshape(3, 4)
     tree = {"a": x, "b": jnp.arange(5, dtype=jnp.int8)}
-    for a, b in zip(jax.tree.leaves(jax.jit(network.materialize)(tree)), jax.tree.leaves(tree)):
+    for a, b in zip(jax.tree.leaves(jax.jit(conv.materialize)(tree)), jax.tree.leaves(tree)):
         np.testing.assert_array_equal(a, b)
     nan = x.at[0, 0].set(jnp.nan)
-    np.testing.assert_array_equal(jax.jit(network.materialize)(nan), nan)
-    g = jax.grad(lambda x: jnp.sum(jnp.sin(network.materialize(x))))(x)
+    np.testing.assert_array_equal(jax.jit(conv.materialize)(nan), nan)
+    g = jax.grad(lambda x: jnp.sum(jnp.sin(conv.materialize(x))))(x)
     np.testing.assert_allclose(g, jnp.cos(x), rtol=1e-6)
 
 
@@ -133,17 +134,17 @@ def test_local_hidden3_backward_equals_autodiff(monkeypatch):
             base, outs = f(pooled, cells, w3, b3)
             return jnp.sum(base * cts[0]) + sum(jnp.sum(o * c) for o, c in zip(outs, cts[1]))
         return g
-    fast = loss(lambda *a: network.local_hidden3(*a, boxes, grid))
-    plain = loss(lambda *a: network._local_hidden3_fwd(*a, boxes, grid)[0])
+    fast = loss(lambda *a: local.local_hidden3(*a, boxes, grid))
+    plain = loss(lambda *a: local._local_hidden3_fwd(*a, boxes, grid)[0])
     args = (pooled, cells, w3, b3)
     grads = jax.grad(plain, (0, 1, 2, 3))(*args)
     for a, b in zip(jax.tree.leaves(jax.grad(fast, (0, 1, 2, 3))(*args)),
                     jax.tree.leaves(grads)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
     # the evaluation's many layouts materialize the boxes' differences first: same values
-    direct = network.local_hidden3(*args, boxes, grid)
-    monkeypatch.setattr(network, "MATERIALIZE_DIFFS_FROM", 1)
-    for a, b in zip(jax.tree.leaves(network.local_hidden3(*args, boxes, grid)),
+    direct = local.local_hidden3(*args, boxes, grid)
+    monkeypatch.setattr(local, "MATERIALIZE_DIFFS_FROM", 1)
+    for a, b in zip(jax.tree.leaves(local.local_hidden3(*args, boxes, grid)),
                     jax.tree.leaves(direct)):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(jax.tree.leaves(jax.grad(fast, (0, 1, 2, 3))(*args)),
@@ -156,16 +157,16 @@ def test_test_sets_rendered_once_equal_rendered_each_time():
     its own, and evaluating from them gives what rendering inside the evaluation gives."""
     from jcount import evaluation, studies
     cfg = studies.study_config(2, "quick")
-    keys = run.seed_keys([3, 4, 5])
-    tests = run.test_sets(cfg, keys, 0)["all"]
+    keys = data.seed_keys([3, 4, 5])
+    tests = data.test_sets(cfg, keys, 0)["all"]
     scene = render.make_scene()
-    images = run.render_tests()(scene, tests)
-    params = run.init_params(cfg, keys)
+    images = programs.render_tests()(scene, tests)
+    params = data.init_params(cfg, keys)
     for r in range(3):
         test = jax.tree.map(lambda a, r=r: a[r], tests)
         np.testing.assert_array_equal(images[r], jax.jit(evaluation.render_test)(scene, test))
-    got = run.make_evaluate(cfg)(params, scene, tests, images, jnp.ones(3, bool),
-                                 run.config_knobs(cfg, 3))
+    got = programs.make_evaluate(cfg)(params, scene, tests, images, jnp.ones(3, bool),
+                                 programs.config_knobs(cfg, 3))
     p = jax.tree.map(lambda a: a[1], params)
     want = jax.jit(lambda p, t: evaluation.evaluate(p, cfg.network, scene, t))(
         p, jax.tree.map(lambda a: a[1], tests))

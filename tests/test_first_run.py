@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jcount import JcountError, analysis, cli, report, run, studies, sweep
-from jcount.io import atomic_path
+from jcount import JcountError, analysis, cli, report, run, studies, sweep, training
+from jcount.io import atomic_path, load_npz
+from jcount.sweep import spec as sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -116,7 +117,7 @@ def test_a_garbage_npz_does_not_quote_numpys_unsafe_advice(tmp_path):
     garbage.write_bytes(b"\x93NUMPY garbage")
     for path in (pickled, garbage):
         with pytest.raises(JcountError) as e:
-            run.load_npz(path, "checkpoint")
+            load_npz(path, "checkpoint")
         text = str(e.value)
         assert "checkpoint" in text and "delete it to start over" in text
         assert "pickle" not in text.lower() and "unsafe" not in text.lower()
@@ -129,12 +130,12 @@ def _sweep_file(tmp_path, axes: str) -> Path:
 
 
 def test_a_huge_grid_is_refused_before_its_points_are_built(tmp_path, monkeypatch, capsys):
-    build = sweep._build
+    build = sweep_spec._build
 
     def base_only(where, d):
         assert "[overrides]" in where, "a point was built"
         return build(where, d)
-    monkeypatch.setattr(sweep, "_build", base_only)
+    monkeypatch.setattr(sweep_spec, "_build", base_only)
     values = lambda n, scale: "[" + ", ".join(f"{scale * (i + 1):.6g}" for i in range(n)) + "]"
     # 10^6 points: over the cap
     path = _sweep_file(tmp_path, f"gesture_pretraining.eta_gest = {values(100, 1e-4)}\n"
@@ -152,7 +153,7 @@ def test_a_huge_grid_is_refused_before_its_points_are_built(tmp_path, monkeypatc
 
 
 def test_resumed_progress_bar_rates_only_the_new_iterations():
-    bar = run._progress(1000, "main", True, initial=600)
+    bar = training._progress(1000, "main", True, initial=600)
     bar.fp = io.StringIO()
     time.sleep(0.05)
     bar.update(1)

@@ -5,8 +5,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import evaluation, learning, network
+from jcount import encoders, evaluation, learning, network
 from jcount.config import NetworkConfig
+from jcount.encoders import local
 from jcount.scene import layouts, render
 from jcount.skills import N_STEPS, nearest_posture, targets
 
@@ -126,13 +127,13 @@ def test_evaluation_decisions_equal_the_unrolled_outputs(scene):
     batch = _batch(key=7)
     seqs = learning.sequences(batch)
     balls = learning.ball_images(scene, batch.layouts)
-    said, pointed = jax.jit(lambda p: network.decisions(p, net, scene, balls, seqs))(params)
-    out = jax.jit(lambda p: network.unroll(p, net, scene, balls, seqs))(params)
+    said, pointed = jax.jit(lambda p: encoders.decisions(p, net, scene, balls, seqs))(params)
+    out = jax.jit(lambda p: encoders.unroll(p, net, scene, balls, seqs))(params)
     np.testing.assert_array_equal(said, jnp.argmax(out.logits, axis=-1))
     np.testing.assert_array_equal(pointed, nearest_posture(out.gesture, scene.gestures))
     assert len(np.unique(np.asarray(pointed))) >= 3
     correct = jax.jit(lambda p, path: evaluation.batch_correct(
-        p, net, scene, batch.layouts, path=path), static_argnums=1)
+        p, net, scene, batch.layouts, encoder=path), static_argnums=1)
     np.testing.assert_array_equal(correct(params, "local"), correct(params, "plain"))
 
 
@@ -149,7 +150,7 @@ def test_local_plan_covers_every_overlay():
     """Each overlay's box holds every pooled cell it can change; the line and the hands
     of the paper's network are far apart (no joint correction needed)."""
     net = NetworkConfig()
-    line_box, hand_boxes, joint = network.variant_boxes(net)
+    line_box, hand_boxes, joint = local.variant_boxes(net)
     assert line_box == (8, 10, 61, 66) and hand_boxes[render.NO_HAND] is None
     assert joint == ()
     for box in hand_boxes[:11]:
@@ -161,13 +162,13 @@ def test_local_path_with_line_and_hand_overlapping(scene):
     """A kernel wide enough that the line's and a hand's boxes overlap: the joint
     correction keeps the local path exact."""
     net = NetworkConfig(filters=2, kernel=9, pool=4, hidden3=12, hidden4=10)
-    _, _, joint = network.variant_boxes(net)
+    _, _, joint = local.variant_boxes(net)
     assert joint, "this config must exercise the joint correction"
     params = network.init_params(jax.random.key(1), net)
     balls = learning.ball_images(scene, _batch().layouts)
-    local = network.encode_variants(params, net, scene, balls, "local", pairs=True)
-    full = network.encode_variants(params, net, scene, balls, "variants", pairs=True)
-    for a, b in zip(local, full):
+    fast = local.encode_variants(params, net, scene, balls, "local", pairs=True)
+    full = local.encode_variants(params, net, scene, balls, "variants", pairs=True)
+    for a, b in zip(fast, full):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 

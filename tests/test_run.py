@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, run, studies
+from jcount import JcountError, cache, checkpoints, data, programs, run, studies, training
 from jcount.config import NetworkConfig
 
 
@@ -108,7 +108,7 @@ def test_seed_in_a_batch_equals_seed_alone(study, cache, tmp_path):
 def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     out, summary = study
     cfg = tiny()
-    with pytest.raises(run.RunInterrupted):
+    with pytest.raises(training.RunInterrupted):
         run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=1)
     assert sorted(os.listdir(tmp_path)) == ["config.toml"]  # no half-written results
     ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
@@ -156,8 +156,8 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
     def no_training(*a, **k):
         raise AssertionError("pre-training should come from the cache")
     monkeypatch.setattr(run, "run_stages", no_training)
-    params, metrics = run.pretrain(tiny(), [0, 1], progress=False)   # cached by `study`
-    again, metrics2 = run.pretrain(tiny(), [1, 0], progress=False)   # in any order
+    params, metrics = cache.pretrain(tiny(), [0, 1], progress=False)   # cached by `study`
+    again, metrics2 = cache.pretrain(tiny(), [1, 0], progress=False)   # in any order
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(again)):
         np.testing.assert_array_equal(a[::-1], b)
     np.testing.assert_array_equal(metrics["gesture_pretraining"]["accuracy"][::-1],
@@ -165,13 +165,13 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
     monkeypatch.undo()
     # A fresh run of seed 0 alone gives, bit for bit, the metrics seed 0 got in the
     # two-seed program (and the same again when repeated).
-    keys = run.seed_keys([0])
+    keys = data.seed_keys([0])
     cfg = tiny()
-    p0 = run.init_params(cfg, keys)
+    p0 = data.init_params(cfg, keys)
     stage = cfg.pretraining[0]
     ck = tmp_path / "ck.npz"
-    _, m1 = run.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
-    _, m2 = run.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
+    _, m1 = training.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
+    _, m2 = training.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
     for k in m1[stage.name]:
         np.testing.assert_array_equal(m1[stage.name][k], m2[stage.name][k])
     np.testing.assert_array_equal(m1[stage.name]["accuracy"][0],
@@ -182,10 +182,10 @@ def test_vmapped_seeds_equal_mapped_seeds(cache, tmp_path):
     """The seed axis batched by jax.vmap gives what lax.map over seeds gives."""
     cfg = tiny()
     stage = cfg.pretraining[1]
-    p0 = run.init_params(cfg, run.seed_keys([0, 1]))
+    p0 = data.init_params(cfg, data.seed_keys([0, 1]))
     kw = dict(ckpt_path=tmp_path / "ck.npz", digest="d", progress=False)
-    pm, mm = run.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=1, **kw)
-    pv, mv = run.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=2, **kw)
+    pm, mm = training.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=1, **kw)
+    pv, mv = training.run_stages(cfg, (stage,), 1, [0, 1], p0, seed_batch=2, **kw)
     np.testing.assert_array_equal(mm[stage.name]["accuracy"], mv[stage.name]["accuracy"])
     np.testing.assert_allclose(mm[stage.name]["loss"], mv[stage.name]["loss"], rtol=1e-5)
     for a, b in zip(jax.tree.leaves(pm), jax.tree.leaves(pv)):
@@ -194,10 +194,10 @@ def test_vmapped_seeds_equal_mapped_seeds(cache, tmp_path):
 
 def test_study3_schedule():
     sched = jnp.asarray(studies.study_config(3).main.schedule, jnp.float32)
-    np.testing.assert_allclose(run.schedule_probs(sched, 0, 1050), [0.4, 0.0, 0.6])
-    np.testing.assert_allclose(run.schedule_probs(sched, 1049, 1050), [0.81, 0.09, 0.10],
+    np.testing.assert_allclose(programs.schedule_probs(sched, 0, 1050), [0.4, 0.0, 0.6])
+    np.testing.assert_allclose(programs.schedule_probs(sched, 1049, 1050), [0.81, 0.09, 0.10],
                                rtol=1e-6)
-    np.testing.assert_allclose(run.schedule_probs(sched, 1049 / 2, 1050),
+    np.testing.assert_allclose(programs.schedule_probs(sched, 1049 / 2, 1050),
                                [0.605, 0.045, 0.35], rtol=1e-6)
 
 
@@ -214,9 +214,9 @@ def test_schedule_draws_follow_the_probabilities():
     sched = jnp.asarray(studies.study_config(3).main.schedule, jnp.float32)
     keys = jax.random.split(jax.random.PRNGKey(7), 4000)
     for it, length in ((0, 101), (50, 101), (100, 101)):
-        draw = jax.vmap(lambda k: run.draw_counting_skill(k, sched, it, length))(keys)
+        draw = jax.vmap(lambda k: programs.draw_counting_skill(k, sched, it, length))(keys)
         freq = np.bincount(np.asarray(draw) - 3, minlength=3) / len(keys)
-        p = np.asarray(run.schedule_probs(sched, it, length))
+        p = np.asarray(programs.schedule_probs(sched, it, length))
         se = np.sqrt(p * (1 - p) / len(keys))
         assert np.all(np.abs(freq - p) <= 4 * se + 1e-9), (it, freq, p)
 
@@ -226,7 +226,7 @@ def test_resume_errors_name_the_problem(study, tmp_path):
     with pytest.raises(JcountError, match="nothing to resume"):
         run.run_study(cfg, [0], tmp_path / "none", resume=True, progress=False)
     # a mismatched config
-    with pytest.raises(run.RunInterrupted):
+    with pytest.raises(training.RunInterrupted):
         run.run_study(cfg, [0, 1], tmp_path / "r", progress=False, stop_after=1)
     other = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, eta_num=0.5))
     with pytest.raises(JcountError, match="different run.*main"):
@@ -240,9 +240,9 @@ def test_resume_errors_name_the_problem(study, tmp_path):
         run.run_study(cfg, [0, 1], tmp_path / "r", resume=True, progress=False)
     assert sorted(os.listdir(tmp_path / "r")) == ["config.toml"]
     # a checkpoint of another run
-    params = run.init_params(cfg, run.seed_keys([0, 1]))
-    run.write_checkpoint(ckpt, "someone-else", [0, 1],
-                         run.Checkpoint(0, 1, params, {}))
+    params = data.init_params(cfg, data.seed_keys([0, 1]))
+    checkpoints.write_checkpoint(ckpt, "someone-else", [0, 1],
+                         checkpoints.Checkpoint(0, 1, params, {}))
     with pytest.raises(JcountError, match="another config"):
         run.run_study(cfg, [0, 1], tmp_path / "r", resume=True, progress=False)
 
@@ -286,9 +286,9 @@ def test_resume_with_adam_state_equals_uninterrupted(cache, tmp_path):
     whole = run.run_study(cfg, [0], tmp_path / "whole", progress=False)
     os.environ["JCOUNT_CACHE"] = str(tmp_path / "other-cache")
     try:
-        with pytest.raises(run.RunInterrupted):
-            run.pretrain(cfg, [0], progress=False, stop_after=1)  # mid gesture pre-training
-        with pytest.raises(run.RunInterrupted):
+        with pytest.raises(training.RunInterrupted):
+            cache.pretrain(cfg, [0], progress=False, stop_after=1)  # mid gesture pre-training
+        with pytest.raises(training.RunInterrupted):
             run.run_study(cfg, [0], tmp_path / "cut", progress=False, stop_after=1)
         resumed = run.run_study(cfg, [0], tmp_path / "cut", resume=True, progress=False)
     finally:
@@ -315,7 +315,7 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     monkeypatch.setattr(analysis, "refine_lengths", pick)
     cfg = tiny(lengths=(2, 6), main=6)
     cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=2))
-    with pytest.raises(run.RunInterrupted):     # the coarse phase is 3 chunks, then 1 fine
+    with pytest.raises(training.RunInterrupted):     # the coarse phase is 3 chunks, then 1 fine
         run.run_study(cfg, [0, 1], tmp_path / "a", progress=False, stop_after=4)
     ckpt, _ = run._run_dir_checkpoint(tmp_path / "a", cfg, [0, 1])
     assert [f.name for f in run._search_files(ckpt)[1:]] == ["checkpoint-fine0.npz",

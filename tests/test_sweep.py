@@ -12,9 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, learning, network, run, studies, sweep
+from jcount import JcountError, data, learning, network, padding, run, studies, sweep, training
 from jcount.config import NetworkConfig
 from jcount.scene import layouts, render
+from jcount.sweep import runner as sweep_runner
 
 BASE = """
 base = 2
@@ -79,7 +80,7 @@ def swept(cache, tmp_path_factory):
     logger.setLevel(logging.WARNING)
     jax.config.update("jax_log_compiles", True)
     try:
-        with pytest.raises(run.RunInterrupted):
+        with pytest.raises(training.RunInterrupted):
             sweep.run_sweep(path, out, progress=False, stop_after=3)
         assert (out / "groups" / "g0.checkpoint.npz").exists()
         summary = sweep.run_sweep(path, out, resume=True, progress=False)
@@ -225,16 +226,16 @@ def test_padded_traced_network_equals_the_narrow_static_one():
                            jnp.arange(6, dtype=jnp.int32))
     etas = jnp.asarray([0.01, 0.02])
     p = network.init_params(jax.random.key(0), narrow)
-    pw = network.pad_params(p, wide)
+    pw = padding.pad_params(p, wide)
     assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), p,
-                                     network.unpad_params(pw, narrow)))
+                                     padding.unpad_params(pw, narrow)))
     p1, ls = jax.jit(lambda q: learning.sgd_step(q, narrow, scene, batch, etas))(p)
-    mask = network.width_mask(wide, jnp.asarray([6, 5]))
+    mask = padding.width_mask(wide, jnp.asarray([6, 5]))
     pw1, lsw = jax.jit(lambda q, c: learning.sgd_step(
         q, network.with_activations(wide, c), scene, batch, etas, grad_mask=mask))(pw, codes)
     np.testing.assert_allclose(lsw, ls, rtol=1e-5)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6),
-                 network.unpad_params(pw1, narrow), p1)
+                 padding.unpad_params(pw1, narrow), p1)
     assert float(jnp.abs(p1["hidden4"]["w"] - p["hidden4"]["w"]).max()) > 0   # it learned
     # the padding is untouched: every masked-off weight is still exactly 0
     for layer, leaves in mask.items():
@@ -249,13 +250,13 @@ def test_a_padded_group_starts_from_each_points_own_network(tmp_path):
     s = sweep.load_sweep(_write(tmp_path, text))
     (g,) = s.groups
     assert g.traced == {"widths", "activations"} and g.config.network.hidden3 == 9
-    plan = sweep._plan(s, g)                   # runs point-major: (point, seed)
+    plan = sweep_runner._plan(s, g)                   # runs point-major: (point, seed)
     assert plan.knobs.widths[:, 0].tolist() == [6, 6, 6, 6, 9, 9, 9, 9]
     assert plan.knobs.acts[:, 2].tolist() == [2, 2, 1, 1, 2, 2, 1, 1]   # sigmoid, tanh
-    params = sweep._init(s, g)
-    narrow = run.init_params(s.configs[0], run.seed_keys([0, 4]))
+    params = sweep_runner._init(s, g)
+    narrow = data.init_params(s.configs[0], data.seed_keys([0, 4]))
     got = jax.tree.map(lambda a: a[:2], params)
-    unpadded = jax.vmap(lambda q: network.unpad_params(q, s.configs[0].network))(got)
+    unpadded = jax.vmap(lambda q: padding.unpad_params(q, s.configs[0].network))(got)
     jax.tree.map(lambda a, b: np.testing.assert_array_equal(a, b), unpadded, narrow)
 
 

@@ -7,6 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
+from jcount.plotting import pyplot
+from jcount.sweep.results import importance, marginal
+from jcount.sweep.spec import SCORES
+
 
 def _label(v) -> str:
     return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
@@ -14,9 +18,7 @@ def _label(v) -> str:
 
 def figures(sweep, table: list[dict], out: Path) -> list[str]:
     """Write ``axis_<name>.png`` per axis and ``heatmap.png``; returns the file names."""
-    from jcount.report import _plt
-    from jcount.sweep import SCORES, importance, marginal
-    plt = _plt()
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     score = SCORES[sweep.score]
     label = score.label

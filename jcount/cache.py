@@ -1,0 +1,83 @@
+"""The pre-training cache (design.md "The run"): the two pre-trainings are shared by
+every study, so each seed's pre-trained network is saved once in ``$JCOUNT_CACHE``
+(default ``~/.cache/jcount``), keyed by the config that made it, and reused."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcount import config as config_mod
+from jcount.checkpoints import (flatten_params, param_shapes, read_checkpoint,
+                                unflatten_params)
+from jcount.config import Config
+from jcount.data import init_params, seed_keys
+from jcount.io import load_npz, save_npz
+from jcount.metrics import run_lengths
+from jcount.training import run_stages
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("JCOUNT_CACHE") or Path.home() / ".cache" / "jcount")
+
+
+def _pretrained_dir(cfg: Config) -> Path:
+    return cache_dir() / "pretrained" / cfg.pretraining_key()
+
+
+def _seed_file(cfg: Config, seed: int) -> Path:
+    return _pretrained_dir(cfg) / f"seed-{seed}.npz"
+
+
+def digest_of(*parts) -> str:
+    """A short digest of ``parts`` (their str), for cache file and folder names."""
+    return config_mod._digest([str(p) for p in parts])
+
+
+def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | None = None):
+    """The pre-trained networks of ``seeds`` (params with a seed axis, and the metrics of
+    the pre-training stages), from the cache, training the seeds it lacks."""
+    seeds = [int(s) for s in seeds]
+    missing = [s for s in seeds if not _seed_file(cfg, s).exists()]
+    if missing:
+        stages = cfg.pretraining
+        digest = digest_of(cfg.pretraining_key(), missing)
+        ckpt_path = _pretrained_dir(cfg) / f"checkpoint-{digest}.npz"
+        resume = (read_checkpoint(ckpt_path, digest, missing, cfg, stages)
+                  if ckpt_path.exists() else None)
+        params = init_params(cfg, seed_keys(missing))
+        params, metrics = run_stages(cfg, stages, 0, missing, params, ckpt_path=ckpt_path,
+                                     digest=digest, resume=resume, progress=progress,
+                                     stop_after=stop_after)
+        for i, s in enumerate(missing):
+            arrays = flatten_params(jax.tree.map(lambda a, i=i: a[i], params))
+            for stage, m in metrics.items():
+                arrays.update({f"metrics/{stage}/{k}": (v[i] if k != "iterations" else v)
+                               for k, v in m.items()})
+            save_npz(_seed_file(cfg, s), arrays)
+        ckpt_path.unlink(missing_ok=True)
+    return load_pretrained(cfg, seeds)
+
+
+def load_pretrained(cfg: Config, seeds):
+    one = param_shapes(cfg, 1)
+    one = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), one)
+    per_seed, metrics = [], {s.name: {} for s in cfg.pretraining}
+    for s in seeds:
+        path = _seed_file(cfg, s)
+        z = load_npz(path, "pre-trained network",
+                     "delete it and that seed is pre-trained again")
+        per_seed.append(unflatten_params(z, one, where=f"pre-trained network {path}"))
+        for stage in cfg.pretraining:
+            for k in ("accuracy", "loss", "skills", "iterations"):
+                metrics[stage.name].setdefault(k, []).append(z[f"metrics/{stage.name}/{k}"])
+    params = jax.tree.map(lambda *a: jnp.stack(a), *per_seed)
+    for stage, m in zip(cfg.pretraining, metrics.values()):
+        m["iterations"] = m["iterations"][0]
+        for k in ("accuracy", "loss", "skills"):
+            m[k] = np.stack(m[k])
+        m["lengths"] = run_lengths(stage, len(seeds))
+    return params, metrics

@@ -1,0 +1,158 @@
+"""The host loop (paper, "Training description"; design.md "The run"): stages trained
+chunk by chunk for every run at once, evaluated between chunks, checkpointed after each,
+with a progress bar; a killed run resumes bit-identical to an uninterrupted one."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jcount.checkpoints import Checkpoint, write_checkpoint
+from jcount.config import Config, StageConfig
+from jcount.data import seed_keys, test_sets, training_sets
+from jcount.devices import SEED_BATCH, place_runs
+from jcount.metrics import TEST_SETS, empty_metrics, run_lengths
+from jcount.programs import (Knobs, config_knobs, init_opt_state, make_chunk,
+                             make_evaluate, render_tests)
+from jcount.scene import render
+from jcount.skills import COUNTING, SKILLS
+
+
+class RunInterrupted(Exception):
+    """Raised by ``stop_after`` (a test seam that stands for a kill after a checkpoint)."""
+
+
+def _progress(total: int, desc: str, enabled: bool, initial: int = 0):
+    """A bar that starts at ``initial`` iterations (a resumed run's): they count toward
+    the total, not toward the rate."""
+    from tqdm import tqdm
+    return tqdm(total=total, initial=initial, desc=desc, unit="it", disable=not enabled,
+                dynamic_ncols=True, smoothing=0.3)
+
+
+def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
+    """The bar's note: current accuracies (standard test set, mean over seeds) of the
+    skills the stage is learning: pointing's gesture, recitation's and counting's number."""
+    mean = lambda skill, metric: float(np.nanmean(acc[:, 0, SKILLS.index(skill), :, metric]))
+    parts = [f"point {mean('pointing', 2):.2f}"]
+    if stage.train_number:
+        if "recitation" in stage.skills:
+            parts.append(f"recite {mean('recitation', 0):.2f}")
+        counting = [s for s in COUNTING if s in stage.skills or stage.schedule is not None]
+        if counting:
+            value = np.mean([mean(s, 0) for s in counting])
+            parts.append(f"count {value:.2f}")
+    return " ".join(parts)
+
+
+def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point: int,
+                    stage: StageConfig, eval_every: int, knobs: Knobs) -> None:
+    """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
+    iteration is at most their length): the standard test set always; close and far at
+    every point if the stage asks, else at each run's last point. ``images``: the
+    stage's rendered test sets, filled as each is first needed."""
+    it = point * eval_every
+    active = it <= m["lengths"]
+    last = it == m["lengths"]
+    for ti, name in enumerate(TEST_SETS):
+        mask = active if (ti == 0 or stage.extra_sets_every_point) else last
+        if mask.any():
+            if name not in images:
+                images[name] = render_tests()(scene, tests[name])
+            m["accuracy"][:, point, ti] = np.asarray(
+                evaluate(params, scene, tests[name], images[name], jnp.asarray(mask), knobs))
+
+
+class RunPlan(NamedTuple):
+    """A sweep group's per-run values (leading run axis), in place of its stages' own."""
+    etas: dict[str, np.ndarray]      # stage name -> [R, 2] (eta_num, eta_gest)
+    lengths: dict[str, np.ndarray]   # stage name -> [R] iterations of each run
+    knobs: Knobs
+    traced: frozenset                # which of TRACED vary
+
+
+def stage_etas(cfg: Config, stage: StageConfig) -> tuple[float, float]:
+    """The stage's (eta_num, eta_gest), times the config's one multiplier of all rates."""
+    return stage.eta_num * cfg.rate_scale, stage.eta_gest * cfg.rate_scale
+
+
+def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
+               ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
+               progress: bool = True, stop_after: int | None = None, encoder: str = "local",
+               seed_batch: int | None = None, plan: RunPlan | None = None,
+               on_chunk=None, scene: render.Scene | None = None):
+    """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
+    keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
+    ``plan``: per-run rates, lengths and network settings (a sweep group).
+    ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
+    ``render.make_scene(cfg.targets)`` (an experiment's other gesture targets). Each
+    stage starts with a fresh optimizer state. Returns ``(params, metrics)``, metrics per
+    stage name."""
+    keys = seed_keys(seeds)
+    n = len(seeds)
+    scene = render.make_scene(cfg.targets) if scene is None else scene
+    train = training_sets(cfg, keys)
+    seed_batch = SEED_BATCH if seed_batch is None else seed_batch
+    traced = plan.traced if plan else frozenset()
+    knobs = plan.knobs if plan else config_knobs(cfg, n)
+    evaluate = make_evaluate(cfg, seed_batch, traced)
+    metrics = dict(resume.metrics) if resume else {}
+    first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
+    if resume:
+        params = resume.params
+    params = place_runs(params)
+    total = sum(s.iterations for s in stages)
+    done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
+    chunks_run = 0
+    bar = _progress(total, stages[first_stage].name, progress, initial=done)
+    try:
+        for si in range(first_stage, len(stages)):
+            stage = stages[si]
+            bar.set_description(stage.name)
+            n_chunks = stage.iterations // cfg.eval_every
+            tests = test_sets(cfg, keys, stage_offset + si)
+            images = {}
+            chunk = make_chunk(cfg, stage, encoder, seed_batch, traced)
+            if plan:
+                etas = jnp.asarray(plan.etas[stage.name], jnp.float32)
+                lengths = np.asarray(plan.lengths[stage.name], np.int64)
+            else:
+                etas = jnp.broadcast_to(jnp.asarray(stage_etas(cfg, stage), jnp.float32),
+                                        (n, 2))
+                lengths = run_lengths(stage, n)
+            schedule = jnp.asarray(stage.schedule if stage.schedule is not None
+                                   else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
+            start_chunk = first_chunk if si == first_stage else 0
+            opt_state = place_runs(resume.opt_state if resume and si == first_stage
+                                   and start_chunk else init_opt_state(cfg, params))
+            m = metrics.get(stage.name)
+            if m is None or start_chunk == 0:
+                m = empty_metrics(cfg, stage, n)
+                m["lengths"] = lengths
+                _evaluate_point(evaluate, params, scene, tests, images, m, 0, stage,
+                                cfg.eval_every, knobs)
+            metrics[stage.name] = m
+            for c in range(start_chunk, n_chunks):
+                start = c * cfg.eval_every
+                params, opt_state, ls, skills = chunk(
+                    params, opt_state, scene, train, jnp.int32(start), etas, keys.schedule,
+                    schedule, jnp.asarray(lengths, jnp.int32), knobs)
+                sl = slice(start, start + cfg.eval_every)
+                m["loss"][:, sl] = np.asarray(ls)
+                m["skills"][:, sl] = np.asarray(skills)
+                _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
+                                cfg.eval_every, knobs)
+                write_checkpoint(ckpt_path, digest, seeds,
+                                 Checkpoint(si, c + 1, params, metrics, opt_state))
+                bar.update(cfg.eval_every)
+                bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
+                if on_chunk is not None:
+                    on_chunk(cfg.eval_every)
+                chunks_run += 1
+                if stop_after is not None and chunks_run >= stop_after:
+                    raise RunInterrupted(f"stopped after {chunks_run} chunks")
+    finally:
+        bar.close()
+    return params, metrics
