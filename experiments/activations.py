@@ -19,9 +19,9 @@ import numpy as np
 
 import jcount
 from jcount import data, studies, training
+from jcount.metrics import select
 from jcount.config import UNCALIBRATED
 from jcount.config import NetworkConfig
-from jcount.skills import SKILLS
 
 from _common import write_result
 
@@ -48,14 +48,14 @@ def compare(names, seeds) -> dict:
                                   progress=True)
         res = {"wall_s": None}
         for stage in cfg.pretraining:
-            acc = m[stage.name]["accuracy"][:, :, 0]                   # [S, P, skill, n, 3]
+            acc = m[stage.name]["accuracy"]
             curve = lambda skill, metric, acc=acc: np.round(  # noqa: E731
-                acc[:, :, SKILLS.index(skill), :, metric].mean(axis=(0, 2)), 4).tolist()
+                select(acc, skill=skill, metric=metric).mean(axis=(0, 2)), 4).tolist()
             res[stage.name] = {
                 "evaluated_at": m[stage.name]["iterations"].tolist(),
-                "pointing_gesture": curve("pointing", 2),
-                "do_nothing_gesture": curve("do_nothing", 2),
-                "recitation_number": curve("recitation", 0),
+                "pointing_gesture": curve("pointing", "gesture"),
+                "do_nothing_gesture": curve("do_nothing", "gesture"),
+                "recitation_number": curve("recitation", "number"),
                 "loss_last_100": np.round(
                     np.mean(m[stage.name]["loss"][:, -100:], axis=(0, 1)), 3).tolist(),
             }

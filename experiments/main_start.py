@@ -27,7 +27,7 @@ import numpy as np
 
 import jcount
 from jcount import cache, studies, training
-from jcount.skills import SKILLS
+from jcount.metrics import select
 
 from _common import write_result
 
@@ -69,14 +69,14 @@ def compare(n_seeds: int, iterations: int) -> dict:
         # every stage's evaluations after its first point (the previous stage's last)
         accs, its, offset = [], [], 0
         for k, st in enumerate(stages):
-            a, i = m[st.name]["accuracy"][:, :, 0], m[st.name]["iterations"]
+            a, i = m[st.name]["accuracy"], m[st.name]["iterations"]
             first = 0 if k == 0 else 1
             accs.append(a[:, first:])
             its += [int(x) + offset for x in i[first:]]
             offset += st.iterations
-        acc = np.concatenate(accs, axis=1)                # [seed, point, skill, n, metric]
-        row = {s: [round(float(acc[:, p, SKILLS.index(s), :, 2 if s == "pointing" else 0]
-                               .mean()), 3) for p in range(acc.shape[1])]
+        acc = np.concatenate(accs, axis=1)                # [seed, point, set, skill, n, metric]
+        row = {s: [round(float(select(acc[:, p], skill=s, metric="gesture" if s == "pointing"
+                                      else "number").mean()), 3) for p in range(acc.shape[1])]
                for s in ("do_nothing", "pointing", "recitation", "count_point")}
         out["variants"][name] = {"iterations": its, **row, "wall_s": round(time.time() - t, 1)}
     return out

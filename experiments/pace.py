@@ -20,6 +20,7 @@ import numpy as np
 
 import jcount
 from jcount import data, learning, studies, training
+from jcount.metrics import select
 from jcount.config import UNCALIBRATED
 from jcount.scene import render
 from jcount.scene.postures import BASE
@@ -37,7 +38,7 @@ def measure(iterations: int, seed: int) -> dict:
         params, m = training.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
                                    ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
     m = m[stage.name]
-    point = m["accuracy"][0, :, 0, SKILLS.index("pointing"), :, 2].mean(-1)
+    point = select(m["accuracy"][0], skill="pointing", metric="gesture").mean(-1)
     params = jax.tree.map(lambda a: a[0], params)
     scene = render.make_scene()
     test = data.test_sets(cfg, data.seed_keys([seed]), 0)["all"]

@@ -21,8 +21,8 @@ import numpy as np
 
 import jcount
 from jcount import data, studies, training
+from jcount.metrics import select
 from jcount.config import UNCALIBRATED
-from jcount.skills import SKILLS
 
 from _common import write_result
 
@@ -41,7 +41,7 @@ def measure(factors, seeds, iterations: int) -> dict:
             _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
-        point = m["accuracy"][:, :, 0, SKILLS.index("pointing"), :, 2].mean(-1)  # [S, P]
+        point = select(m["accuracy"], skill="pointing", metric="gesture").mean(-1)  # [S, P]
         out[f"x{f:g}"] = {
             "eta_gest": stage.eta_gest,
             "evaluated_at": m["iterations"].tolist(),

@@ -19,8 +19,8 @@ import numpy as np
 
 import jcount
 from jcount import data, studies, training
+from jcount.metrics import select
 from jcount.config import UNCALIBRATED
-from jcount.skills import SKILLS
 
 from _common import write_result
 
@@ -37,14 +37,14 @@ def compare(iterations: int, seed: int) -> dict:
             _, m = training.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
-        acc = m["accuracy"][0, :, 0]                                  # [point, skill, n, 3]
+        acc = m["accuracy"][0]                                     # [point, set, skill, n, metric]
         per_seq = m["loss"][0, :, 1] / (1.0 if reduction == "mean" else 20.0)
         out[reduction] = {
             "evaluated_at": m["iterations"].tolist(),
             "pointing_gesture_accuracy": np.round(
-                acc[:, SKILLS.index("pointing"), :, 2].mean(-1), 4).tolist(),
+                select(acc, skill="pointing", metric="gesture").mean(-1), 4).tolist(),
             "do_nothing_gesture_accuracy": np.round(
-                acc[:, SKILLS.index("do_nothing"), :, 2].mean(-1), 4).tolist(),
+                select(acc, skill="do_nothing", metric="gesture").mean(-1), 4).tolist(),
             "gesture_loss_per_sequence_first_50": round(float(per_seq[:50].mean()), 3),
             "gesture_loss_per_sequence_last_50": round(float(per_seq[-50:].mean()), 3),
             "wall_s": round(time.time() - t, 1),

@@ -27,6 +27,7 @@ import numpy as np
 
 import jcount
 from jcount import data, studies, training
+from jcount.metrics import select
 from jcount.config import UNCALIBRATED
 from jcount.scene import kinematics, postures, render
 from jcount.skills import SKILLS
@@ -62,7 +63,7 @@ def run_sgd(cfg, stage, seeds, scene: render.Scene):
                               ckpt_path=Path(tmp) / "ckpt.npz", progress=True,
                               scene=scene)
     m = m[stage.name]
-    return m["accuracy"][:, :, 0, :, :, 2].mean(-1), m
+    return select(m["accuracy"], metric="gesture").mean(-1), m
 
 
 def gesture_summary(acc: np.ndarray) -> dict:

@@ -22,13 +22,12 @@ from jcount import JcountError
 from jcount.config import Config
 from jcount.files import read_run_config
 from jcount.io import load_npz, read_json
-from jcount.metrics import METRICS, TEST_SETS, run_lengths
+from jcount.metrics import METRICS, run_lengths, select
 from jcount.skills import COUNTING, SKILLS
 from jcount.studies import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 
 LABELS = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
           "puppet": "counting with a pointing puppet"}
-SETS = TEST_SETS
 # files written before the per-step accuracies hold only the first three METRICS
 SMALL, LARGE = slice(0, 5), slice(5, 10)     # numerosities 1-5 and 6-10
 
@@ -148,8 +147,8 @@ class Run:
         """[seeds, 6 skills] at ``iteration`` (default: the length's end) of the runs of
         ``length``, mean over ``numerosities``."""
         point = self.point_of(length if iteration is None else iteration)
-        acc = self.main["accuracy"][self.runs_of(length), point, SETS.index(test_set)]
-        acc = acc[:, :, numerosities, METRICS.index(metric)]
+        acc = select(self.main["accuracy"][self.runs_of(length), point], test_set=test_set,
+                     metric=metric)[:, :, numerosities]
         if np.isnan(acc).any():
             raise JcountError(f"{self.path}: no {test_set!r} test set evaluated at "
                               f"iteration {self.main['iterations'][point]} (length {length})")
@@ -160,8 +159,8 @@ class Run:
         was not evaluated."""
         its = self.main["iterations"]
         keep = its <= length
-        acc = self.main["accuracy"][self.runs_of(length)][:, keep, SETS.index(test_set)]
-        return its[keep], acc[..., METRICS.index(metric)].mean(-1)
+        acc = self.main["accuracy"][self.runs_of(length)][:, keep]
+        return its[keep], select(acc, test_set=test_set, metric=metric).mean(-1)
 
 
 def load_run(path: str | Path) -> Run:

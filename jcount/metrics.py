@@ -2,7 +2,7 @@
 
 - ``accuracy`` [run, point, test set, skill, numerosity, metric] (``AXES``), NaN where
   not evaluated; the test sets are ``TEST_SETS``, the skills ``skills.SKILLS``, the
-  numerosities 1-10 and the metrics ``evaluation.METRICS``;
+  numerosities 1-10 and the metrics ``METRICS``; read them by name with ``select``;
 - ``loss`` [run, iteration, (number, gesture)], NaN past a run's length;
 - ``skills`` [run, iteration, sub-batch], the skill each sub-batch trained, -1 past it;
 - ``iterations`` [point] and ``lengths`` [run].
@@ -19,6 +19,16 @@ TEST_SETS = tuple(layouts.ROW_SETS)          # ("all", "close", "far")
 # what evaluation.batch_correct computes, in its order (evaluation.METRICS is this)
 METRICS = ("number", "final_answer", "gesture", "number_step", "gesture_step")
 AXES = ("run", "point", "set", "skill", "numerosity", "metric")
+
+
+def select(acc: np.ndarray, *, test_set: str = "all", skill: str | None = None,
+           metric: str = "number") -> np.ndarray:
+    """The values of ``acc`` (an accuracy array, or one with its leading run or point
+    axes already taken: its last four axes are always test set, skill, numerosity,
+    metric) on one test set and metric, and one skill if named: the leading axes, then
+    [skill,] numerosity. A view, not a copy."""
+    a = acc[..., TEST_SETS.index(test_set), :, :, METRICS.index(metric)]
+    return a if skill is None else a[..., SKILLS.index(skill), :]
 
 
 def eval_points(stage: StageConfig, eval_every: int) -> np.ndarray:

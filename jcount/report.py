@@ -14,6 +14,7 @@ from jcount import config as config_mod
 from jcount.analysis import LABELS, Run
 from jcount.files import write_summary
 from jcount.io import atomic_path, json_safe
+from jcount.metrics import select
 from jcount.skills import COUNTING, SKILLS
 from jcount.study_figures import SHORT, figures
 
@@ -209,7 +210,7 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     paper = PAPER.get(study, {})
     L = st["chosen_length"]
     at = st["by_length"][str(L)]
-    pre = {s.name: run.metrics[s.name]["accuracy"][:, -1, 0] for s in cfg.pretraining}
+    pre = {s.name: run.metrics[s.name]["accuracy"][:, -1] for s in cfg.pretraining}
     lines = [f"# Study {study} report: {run.path.name}", "",
              f"{studies.description(study)}. {st['seeds']} seeds, scale `{cfg.scale}`, "
              f"main training {cfg.main.iterations} iterations"
@@ -229,10 +230,12 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     step = run.has_per_step
     for s in cfg.pretraining:
         acc = pre[s.name]
-        mean_of = lambda skill, metric: _pct(acc[:, SKILLS.index(skill), :, metric].mean())
-        recite = [mean_of("recitation", 0)] + ([mean_of("recitation", 3)] if step else [])
-        rows.append([s.name, mean_of("do_nothing", 0), mean_of("do_nothing", 2),
-                     mean_of("pointing", 2), *([mean_of("pointing", 4)] if step else []),
+        mean_of = lambda skill, metric: _pct(select(acc, skill=skill, metric=metric).mean())
+        recite = [mean_of("recitation", "number")] + (
+            [mean_of("recitation", "number_step")] if step else [])
+        rows.append([s.name, mean_of("do_nothing", "number"), mean_of("do_nothing", "gesture"),
+                     mean_of("pointing", "gesture"),
+                     *([mean_of("pointing", "gesture_step")] if step else []),
                      *(recite if s.train_number else ["(not trained)"] * len(recite))])
     lines += _table(["after", "do-nothing number", "do-nothing gesture", "pointing gesture"]
                     + (["pointing gesture per step"] if step else [])

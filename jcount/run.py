@@ -28,7 +28,7 @@ from jcount.config import Config, StageConfig
 from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_metrics,
                           write_summary)
 from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
-from jcount.metrics import merge_parts
+from jcount.metrics import merge_parts, select
 from jcount.skills import COUNTING, SKILLS
 from jcount.training import RunInterrupted, run_stages
 
@@ -226,11 +226,11 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
         acc = metrics[s.name]["accuracy"]
         summary[s.name] = {
             "iterations": s.iterations,
-            "number": final_accuracy(acc, 0), "gesture": final_accuracy(acc, 2),
-            "number_by_seed": {k: np.round(acc[:, -1, 0, i, :, 0].mean(-1), 4).tolist()
-                               for i, k in enumerate(SKILLS)},
-            "gesture_by_seed": {k: np.round(acc[:, -1, 0, i, :, 2].mean(-1), 4).tolist()
-                                for i, k in enumerate(SKILLS)},
+            "number": final_accuracy(acc, "number"), "gesture": final_accuracy(acc, "gesture"),
+            "number_by_seed": {k: np.round(select(acc[:, -1], skill=k).mean(-1), 4).tolist()
+                               for k in SKILLS},
+            "gesture_by_seed": {k: np.round(select(acc[:, -1], skill=k, metric="gesture")
+                                            .mean(-1), 4).tolist() for k in SKILLS},
         }
     with atomic_path(out / "config.toml") as tmp:
         tmp.write_text(run_config_toml(cfg, seeds))
@@ -239,16 +239,15 @@ def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
     return summary
 
 
-def final_accuracy(acc: np.ndarray, metric: int) -> dict[str, float]:
+def final_accuracy(acc: np.ndarray, metric: str) -> dict[str, float]:
     """Mean over runs and numerosities at the last point, standard test set."""
     return _skill_means(acc[:, -1], metric)
 
 
-def _skill_means(end: np.ndarray, metric: int) -> dict[str, float]:
+def _skill_means(end: np.ndarray, metric: str) -> dict[str, float]:
     """``end``: [runs, sets, skills, numerosities, metrics] -> mean per skill (standard
     set)."""
-    last = end[:, 0, :, :, metric]                                         # [R, 6, 10]
-    return {s: round(float(np.mean(last[:, i])), 4) for i, s in enumerate(SKILLS)}
+    return {s: round(float(np.mean(select(end, skill=s, metric=metric))), 4) for s in SKILLS}
 
 
 def peak_rss_bytes() -> int:
@@ -269,12 +268,12 @@ def summarize(cfg: Config, seeds, metrics, wall_s: float | None = None) -> dict:
         "study": cfg.study, "seeds": len(seeds), "seed_list": list(seeds),
         "scale": cfg.scale, "iterations": cfg.main.iterations, "length": length,
         "config_digest": cfg.digest(), "commit": code_commit(),
-        "final_number_accuracy": _skill_means(end, 0),
-        "final_answer_accuracy": _skill_means(end, 1),
-        "final_gesture_accuracy": _skill_means(end, 2),
+        "final_number_accuracy": _skill_means(end, "number"),
+        "final_answer_accuracy": _skill_means(end, "final_answer"),
+        "final_gesture_accuracy": _skill_means(end, "gesture"),
         "pretraining": {
-            s.name: {"number": final_accuracy(metrics[s.name]["accuracy"], 0),
-                     "gesture": final_accuracy(metrics[s.name]["accuracy"], 2)}
+            s.name: {"number": final_accuracy(metrics[s.name]["accuracy"], "number"),
+                     "gesture": final_accuracy(metrics[s.name]["accuracy"], "gesture")}
             for s in cfg.pretraining},
     }
     for skill in COUNTING:

@@ -11,6 +11,7 @@ import numpy as np
 from jcount import analysis, studies
 from jcount.analysis import LABELS, Run
 from jcount.io import atomic_path
+from jcount.metrics import select
 from jcount.plotting import pyplot
 from jcount.skills import COUNTING, SKILLS
 
@@ -110,7 +111,7 @@ def figures(run: Run, st: dict, out: Path) -> list[str]:
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 3.8))
     point = run.point_of(L)
-    acc = run.main["accuracy"][run.runs_of(L), point, 0, :, :, 0]      # [S, 6, 10]
+    acc = select(run.main["accuracy"][run.runs_of(L), point])          # [S, 6, 10]
     for s in COUNTING:
         m, h = analysis.mean_ci(acc[:, SKILLS.index(s)])
         axes[0].errorbar(np.arange(1, 11), m, yerr=h, marker="o", capsize=3,
@@ -134,12 +135,12 @@ def figures(run: Run, st: dict, out: Path) -> list[str]:
     for ax, stage in zip(np.atleast_1d(axes), run.config.pretraining):
         m = run.metrics[stage.name]
         its = m["iterations"]
-        for skill, metric, color in (("do_nothing", 2, "grey"), ("pointing", 2, "tab:blue"),
-                                     ("recitation", 0, "tab:red")):
+        for skill, metric, color in (("do_nothing", "gesture", "grey"),
+                                     ("pointing", "gesture", "tab:blue"),
+                                     ("recitation", "number", "tab:red")):
             if skill in stage.skills:
-                vals = m["accuracy"][:, :, 0, SKILLS.index(skill), :, metric].mean(-1)
-                what = "gesture" if metric == 2 else "number"
-                _band(ax, its, vals, f"{skill} ({what})", color)
+                vals = select(m["accuracy"], skill=skill, metric=metric).mean(-1)
+                _band(ax, its, vals, f"{skill} ({metric})", color)
         ax.set(xlabel="iteration", ylabel="accuracy", ylim=(0, 1.02), title=stage.name)
         ax.legend(fontsize=8)
         ax.grid(alpha=0.3)

@@ -13,11 +13,11 @@ from jcount.checkpoints import Checkpoint, write_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.data import seed_keys, test_sets, training_sets
 from jcount.devices import SEED_BATCH, place_runs
-from jcount.metrics import TEST_SETS, empty_metrics, run_lengths
+from jcount.metrics import TEST_SETS, empty_metrics, run_lengths, select
 from jcount.programs import (Knobs, config_knobs, init_opt_state, make_chunk,
                              make_evaluate, render_tests)
 from jcount.scene import render
-from jcount.skills import COUNTING, SKILLS
+from jcount.skills import COUNTING
 
 
 class RunInterrupted(Exception):
@@ -35,14 +35,14 @@ def _progress(total: int, desc: str, enabled: bool, initial: int = 0):
 def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     """The bar's note: current accuracies (standard test set, mean over seeds) of the
     skills the stage is learning: pointing's gesture, recitation's and counting's number."""
-    mean = lambda skill, metric: float(np.nanmean(acc[:, 0, SKILLS.index(skill), :, metric]))
-    parts = [f"point {mean('pointing', 2):.2f}"]
+    mean = lambda skill, metric: float(np.nanmean(select(acc, skill=skill, metric=metric)))
+    parts = [f"point {mean('pointing', 'gesture'):.2f}"]
     if stage.train_number:
         if "recitation" in stage.skills:
-            parts.append(f"recite {mean('recitation', 0):.2f}")
+            parts.append(f"recite {mean('recitation', 'number'):.2f}")
         counting = [s for s in COUNTING if s in stage.skills or stage.schedule is not None]
         if counting:
-            value = np.mean([mean(s, 0) for s in counting])
+            value = np.mean([mean(s, "number") for s in counting])
             parts.append(f"count {value:.2f}")
     return " ".join(parts)
 

@@ -11,6 +11,7 @@ import numpy as np
 from jcount import JcountError
 from jcount.analysis import mean_ci
 from jcount.io import read_json
+from jcount.metrics import select
 from jcount.skills import SKILLS
 from jcount.sweep.spec import SCORES, Sweep
 
@@ -30,7 +31,7 @@ def point_scores(metrics: dict, stages: list[str], eval_every: int, score: str
     acc = metrics[stage]["accuracy"]                         # [R, P, set, skill, n, metric]
     at = acc[np.arange(acc.shape[0]), lengths // eval_every]
     idx = [SKILLS.index(s) for s in sc.skills]
-    return at[:, 0, :, :, sc.metric][:, idx].mean(axis=(1, 2))
+    return select(at, metric=sc.metric)[:, idx].mean(axis=(1, 2))
 
 
 

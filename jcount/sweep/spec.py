@@ -17,6 +17,7 @@ from jcount.skills import COUNTING
 from jcount.sweep.groups import _ACT_FIELDS, _TRACED_STAGE, Group, make_groups
 from jcount.sweep.memory import available_bytes, estimated_bytes
 
+
 class Score(NamedTuple):
     """What a point is scored by. An accuracy is read on the standard test set at a run's
     last evaluation of the last stage run, mean over ``skills`` and numerosities 1-10; a
@@ -24,7 +25,7 @@ class Score(NamedTuple):
     batch), for grids too short for the all-or-nothing accuracies to move."""
     label: str
     skills: tuple[str, ...] = ()
-    metric: int = 0                 # index into evaluation.METRICS
+    metric: str = "number"          # one of metrics.METRICS
     loss: int | None = None         # 0: number, 1: gesture (a loss score)
     stage: int = -1                 # which stage run: -1 the last, 0 the first
     lowest_of: tuple[str, ...] = () # the lowest of these scores (per run)
@@ -35,17 +36,19 @@ class Score(NamedTuple):
 
 
 SCORES = {
-    "pointing": Score("pointing gesture accuracy", ("pointing",), 2),
-    "recitation": Score("recitation number accuracy", ("recitation",), 0),
-    "counting": Score("mean counting accuracy (skills 4-6)", COUNTING, 0),
+    "pointing": Score("pointing gesture accuracy", ("pointing",), "gesture"),
+    "recitation": Score("recitation number accuracy", ("recitation",), "number"),
+    "counting": Score("mean counting accuracy (skills 4-6)", COUNTING, "number"),
     "gesture_loss": Score("gesture training loss", loss=1),
     "number_loss": Score("number training loss", loss=0),
     "pointing_first": Score("pointing gesture accuracy after the first stage",
-                            ("pointing",), 2, stage=0),
-    "do_nothing": Score("do-nothing number accuracy", ("do_nothing",), 0),
-    "do_nothing_gesture": Score("do-nothing gesture accuracy", ("do_nothing",), 2),
-    "pointing_step": Score("pointing per-step gesture accuracy", ("pointing",), 4),
-    "recitation_step": Score("recitation per-step number accuracy", ("recitation",), 3),
+                            ("pointing",), "gesture", stage=0),
+    "do_nothing": Score("do-nothing number accuracy", ("do_nothing",), "number"),
+    "do_nothing_gesture": Score("do-nothing gesture accuracy", ("do_nothing",), "gesture"),
+    "pointing_step": Score("pointing per-step gesture accuracy", ("pointing",),
+                           "gesture_step"),
+    "recitation_step": Score("recitation per-step number accuracy", ("recitation",),
+                             "number_step"),
     # design.md "Calibration": the paper's statements about its pre-training, as one
     # number per run
     "precondition": Score("the pre-training's precondition: the lowest of pointing after "
