@@ -44,8 +44,8 @@ def compare(names, seeds) -> dict:
         params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:
             _, m = training.run_stages(cfg, cfg.pretraining, 0, list(seeds), params,
-                                  digest="evidence", ckpt_path=Path(tmp) / "ckpt.npz",
-                                  progress=True)
+                                       digest="evidence", ckpt_path=Path(tmp) / "ckpt.npz",
+                                       progress=True)
         res = {"wall_s": None}
         for stage in cfg.pretraining:
             acc = m[stage.name]["accuracy"]

@@ -64,8 +64,8 @@ def compare(n_seeds: int, iterations: int) -> dict:
         t = time.time()
         with tempfile.TemporaryDirectory() as tmp:
             _, m = training.run_stages(cfg, tuple(stages), len(cfg.pretraining), seeds, params,
-                                  ckpt_path=Path(tmp) / "ckpt.npz", digest="evidence",
-                                  progress=False)
+                                       ckpt_path=Path(tmp) / "ckpt.npz", digest="evidence",
+                                       progress=False)
         # every stage's evaluations after its first point (the previous stage's last)
         accs, its, offset = [], [], 0
         for k, st in enumerate(stages):

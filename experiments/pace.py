@@ -36,7 +36,7 @@ def measure(iterations: int, seed: int) -> dict:
     p0 = data.init_params(cfg, data.seed_keys([seed]))
     with tempfile.TemporaryDirectory() as tmp:
         params, m = training.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
-                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+                                        ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
     m = m[stage.name]
     point = select(m["accuracy"][0], skill="pointing", metric="gesture").mean(-1)
     params = jax.tree.map(lambda a: a[0], params)

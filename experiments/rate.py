@@ -39,7 +39,7 @@ def measure(factors, seeds, iterations: int) -> dict:
         params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:
             _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
-                                  ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+                                       ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
         point = select(m["accuracy"], skill="pointing", metric="gesture").mean(-1)  # [S, P]
         out[f"x{f:g}"] = {

@@ -35,7 +35,7 @@ def compare(iterations: int, seed: int) -> dict:
         params = data.init_params(cfg, data.seed_keys([seed]))
         with tempfile.TemporaryDirectory() as tmp:
             _, m = training.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
-                                  ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+                                       ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
         m = m[stage.name]
         acc = m["accuracy"][0]                                     # [point, set, skill, n, metric]
         per_seq = m["loss"][0, :, 1] / (1.0 if reduction == "mean" else 20.0)

@@ -60,8 +60,8 @@ def run_sgd(cfg, stage, seeds, scene: render.Scene):
     params = data.init_params(cfg, data.seed_keys(seeds))
     with tempfile.TemporaryDirectory() as tmp:
         _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
-                              ckpt_path=Path(tmp) / "ckpt.npz", progress=True,
-                              scene=scene)
+                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True,
+                                   scene=scene)
     m = m[stage.name]
     return select(m["accuracy"], metric="gesture").mean(-1), m
 

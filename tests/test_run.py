@@ -242,7 +242,7 @@ def test_resume_errors_name_the_problem(study, tmp_path):
     # a checkpoint of another run
     params = data.init_params(cfg, data.seed_keys([0, 1]))
     checkpoints.write_checkpoint(ckpt, "someone-else", [0, 1],
-                         checkpoints.Checkpoint(0, 1, params, {}))
+                                 checkpoints.Checkpoint(0, 1, params, {}))
     with pytest.raises(JcountError, match="another config"):
         run.run_study(cfg, [0, 1], tmp_path / "r", resume=True, progress=False)
 

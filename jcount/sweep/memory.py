@@ -56,9 +56,11 @@ def check_memory(sweep, limit: int | None = None) -> None:
         need = estimated_bytes(g.config, len(g.points) * len(sweep.seeds))
         if need > limit:
             points = f"{len(g.points)} point" + "s" * (len(g.points) != 1)
-            raise JcountError(f"sweep {sweep.name}: group {gi} ({points} x {len(sweep.seeds)} seeds, Hidden 3 {g.config.network.hidden3}, Hidden 4 "
-                              f"{g.config.network.hidden4}) needs about {need / 2**30:.1f} "
-                              f"GB, more than the {limit / 2**30:.1f} GB available: use "
-                              f"fewer seeds, fewer points per shape, or smaller widths")
+            net = g.config.network
+            raise JcountError(f"sweep {sweep.name}: group {gi} ({points} x "
+                              f"{len(sweep.seeds)} seeds, Hidden 3 {net.hidden3}, Hidden 4 "
+                              f"{net.hidden4}) needs about {need / 2**30:.1f} GB, more than "
+                              f"the {limit / 2**30:.1f} GB available: use fewer seeds, fewer "
+                              f"points per shape, or smaller widths")
 
 

@@ -85,9 +85,9 @@ def run_group(sweep: Sweep, g: Group, ckpt_path: Path, digest: str, *,
     resume = (checkpoints.read_checkpoint(ckpt_path, digest, runs, g.config, stages)
               if ckpt_path.exists() else None)
     _, metrics = training.run_stages(g.config, stages, offset, runs, params,
-                                ckpt_path=ckpt_path, digest=digest, resume=resume,
-                                progress=False, plan=plan, on_chunk=on_chunk,
-                                stop_after=stop_after)
+                                     ckpt_path=ckpt_path, digest=digest, resume=resume,
+                                     progress=False, plan=plan, on_chunk=on_chunk,
+                                     stop_after=stop_after)
     return {**pre, **metrics}
 
 
