@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, cache, checkpoints, data, programs, run, studies, training
+from jcount import JcountError, checkpoints, data, programs, run, studies, training
+from jcount import cache as cache_mod
 from jcount.config import NetworkConfig
 
 
@@ -155,9 +156,9 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
 
     def no_training(*a, **k):
         raise AssertionError("pre-training should come from the cache")
-    monkeypatch.setattr(run, "run_stages", no_training)
-    params, metrics = cache.pretrain(tiny(), [0, 1], progress=False)   # cached by `study`
-    again, metrics2 = cache.pretrain(tiny(), [1, 0], progress=False)   # in any order
+    monkeypatch.setattr(cache_mod, "run_stages", no_training)
+    params, metrics = cache_mod.pretrain(tiny(), [0, 1], progress=False)   # cached by `study`
+    again, metrics2 = cache_mod.pretrain(tiny(), [1, 0], progress=False)   # in any order
     for a, b in zip(jax.tree.leaves(params), jax.tree.leaves(again)):
         np.testing.assert_array_equal(a[::-1], b)
     np.testing.assert_array_equal(metrics["gesture_pretraining"]["accuracy"][::-1],
@@ -287,7 +288,7 @@ def test_resume_with_adam_state_equals_uninterrupted(cache, tmp_path):
     os.environ["JCOUNT_CACHE"] = str(tmp_path / "other-cache")
     try:
         with pytest.raises(training.RunInterrupted):
-            cache.pretrain(cfg, [0], progress=False, stop_after=1)  # mid gesture pre-training
+            cache_mod.pretrain(cfg, [0], progress=False, stop_after=1)  # mid gesture pre-training
         with pytest.raises(training.RunInterrupted):
             run.run_study(cfg, [0], tmp_path / "cut", progress=False, stop_after=1)
         resumed = run.run_study(cfg, [0], tmp_path / "cut", resume=True, progress=False)

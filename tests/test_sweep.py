@@ -221,8 +221,8 @@ def test_padded_traced_network_equals_the_narrow_static_one():
                            hidden3_activation="sigmoid", hidden4_activation="sigmoid")
     wide = NetworkConfig(filters=2, hidden3=9, hidden4=8)
     codes = jnp.asarray([1, 2, 2], jnp.int32)                  # tanh, sigmoid, sigmoid
-    data = layouts.dataset(jax.random.key(2), 1)
-    batch = learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
+    lay = layouts.dataset(jax.random.key(2), 1)
+    batch = learning.Batch(layouts.Layouts(lay.columns[0], lay.keys[0]),
                            jnp.arange(6, dtype=jnp.int32))
     etas = jnp.asarray([0.01, 0.02])
     p = network.init_params(jax.random.key(0), narrow)

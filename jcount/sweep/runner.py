@@ -175,13 +175,13 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
         bar.close()
     table = point_table(sweep, scores, {gi: _read_group(out, sweep, gi)[0]
                                         for gi in range(len(sweep.groups))})
-    programs = sweep_programs(sweep)
+    compiled = sweep_programs(sweep)
     summary = {"sweep": sweep.name, "description": sweep.description, "base": sweep.base,
                "score": sweep.score, "score_label": SCORES[sweep.score].label,
                "seeds": sweep.seeds, "points": len(sweep.points),
                "groups": len(sweep.groups), "groups_run_now": groups_run,
-               "programs": len(programs),
-               "compiles": sum(getattr(f, "_cache_size", lambda: 0)() for f in programs),
+               "programs": len(compiled),
+               "compiles": sum(getattr(f, "_cache_size", lambda: 0)() for f in compiled),
                "traced": [sorted(g.traced) for g in sweep.groups],
                "one_by_one": one_by_one, "wall_s": round(time.time() - t0, 1),
                "runs": len(sweep.points) * len(sweep.seeds), "commit": code_commit()}
@@ -196,11 +196,11 @@ def sweep_programs(sweep: Sweep) -> list:
     seen = {}
     for g in sweep.groups:
         if shares_pretraining(sweep, g):   # the cached pre-training's own programs
-            programs = [(s, frozenset()) for s in g.config.pretraining]
-            programs.append((g.config.main, g.traced))
+            chunks = [(s, frozenset()) for s in g.config.pretraining]
+            chunks.append((g.config.main, g.traced))
         else:
-            programs = [(s, g.traced) for s in g.config.stages]
-        for stage, traced in programs:
+            chunks = [(s, g.traced) for s in g.config.stages]
+        for stage, traced in chunks:
             f = programs.make_chunk(g.config, stage, "local", None, traced)
             seen[id(f)] = f
         f = programs.make_evaluate(g.config, None, g.traced)
