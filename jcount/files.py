@@ -38,7 +38,7 @@ def write_metrics(path: Path, cfg: Config, seeds, metrics) -> None:
     arrays.update(seeds=np.asarray(seeds, np.int64), sets=np.array(TEST_SETS),
                   skills=np.array(SKILLS), metrics=np.array(METRICS),
                   stages=np.array([s.name for s in cfg.stages]))
-    save_npz(path, arrays)
+    save_npz(path, arrays, compress=True)   # most of a length search's is NaN padding
 
 
 def write_summary(path: Path, summary: dict) -> None:

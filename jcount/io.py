@@ -97,10 +97,12 @@ def read_json(path: str | os.PathLike, what: str = ""):
     return _read(path, what, json.loads, (json.JSONDecodeError, UnicodeDecodeError), "JSON")
 
 
-def save_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+def save_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
+    """Write ``arrays`` as an .npz, atomically; ``compress``: zip-deflated (a run's
+    committed metrics; checkpoints, written after every chunk, are not)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        (np.savez_compressed if compress else np.savez)(f, **arrays)
 
 
 def load_npz(path: Path, what: str, advice: str = "delete it to start over"
