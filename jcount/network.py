@@ -125,7 +125,11 @@ def _pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
 
 def encode(params: Params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     """Hidden 3's pre-activation of images [N, H, W] -> [N, hidden3]."""
-    pooled = _pooled(params, net, images)                                  # [N, F, 19, 66]
+    return hidden3_input(params, _pooled(params, net, images))
+
+
+def hidden3_input(params: Params, pooled: jax.Array) -> jax.Array:
+    """Hidden 3's pre-activation of pooled maps [N, F, 19, 66] -> [N, hidden3]."""
     flat = pooled.reshape(pooled.shape[0], -1)                             # [N, 8778]
     return flat @ params["hidden3"]["w"] + params["hidden3"]["b"]
 

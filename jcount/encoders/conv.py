@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from jcount.config import NetworkConfig
-from jcount.network import ACTIVATION_FNS, _pooled, by_activation
+from jcount.network import ACTIVATION_FNS, _pooled, by_activation, hidden3_input
 
 
 # The fast paths' convolution + pooling. A pooled cell is the max over its p x p pooling
@@ -146,6 +146,4 @@ def fast_pooled(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
 
 def encode(params, net: NetworkConfig, images: jax.Array) -> jax.Array:
     """``network.encode`` with the convolution and pooling by ``conv_pool``."""
-    pooled = fast_pooled(params, net, images)                              # [N, F, 19, 66]
-    flat = pooled.reshape(pooled.shape[0], -1)                             # [N, 8778]
-    return flat @ params["hidden3"]["w"] + params["hidden3"]["b"]
+    return hidden3_input(params, fast_pooled(params, net, images))
