@@ -22,7 +22,7 @@ from jcount.skills import SKILLS
 
 ACTIVATIONS = ("relu", "tanh", "sigmoid")
 REDUCTIONS = ("sum", "mean")
-FEEDBACKS = ("closed", "teacher")
+FEEDBACKS = ("closed", "teacher", "mix")
 OPTIMIZERS = ("sgd", "adam")
 SCALES = ("quick", "paper")
 
@@ -110,6 +110,10 @@ class Config:
     # calibration sweep (sweeps/calibration.toml, docs/design.md): the only point whose 8
     # seeds all point well after both pre-trainings.
     feedback: str = "teacher"
+    # "mix" (scheduled sampling): each training sequence is fed back closed loop with
+    # probability ``closed_share`` (drawn per sequence and iteration; traced), else
+    # teacher-forced. Only "mix" reads it; with any other feedback it must be 0.
+    closed_share: float = 0.0
     targets: str = "limits"
     optimizer: str = "adam"
     momentum: float = 0.0
@@ -135,13 +139,16 @@ class Config:
             for f in ("refine", "lengths_per_program"):
                 if not stage[f]:
                     del stage[f]
+        if d["feedback"] != "mix":      # so digests read the same as before "mix" existed
+            del d["closed_share"]
         return d
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
         d = self.to_dict()
         keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
-                                  "train_batches", "test_batches") + TRAINING_FIELDS}
+                                  "train_batches", "test_batches") + TRAINING_FIELDS
+                if k in d}
         keep["version"] = PRETRAINING_VERSION
         return _digest(keep)
 
@@ -152,9 +159,10 @@ class Config:
 # The Config fields of how a network is trained (the calibration's knobs), and their
 # values before the calibration: what the evidence experiments (experiments/)
 # measured against, and what jcount/studies/uncalibrated*.toml keep reachable.
-TRAINING_FIELDS = ("feedback", "targets", "optimizer", "momentum", "rate_scale")
-UNCALIBRATED = {"feedback": "closed", "targets": "limits", "optimizer": "sgd",
-                "momentum": 0.0, "rate_scale": 1.0}
+TRAINING_FIELDS = ("feedback", "closed_share", "targets", "optimizer", "momentum",
+                   "rate_scale")
+UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
+                "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0}
 
 # Bump when a change to the code changes what a pre-trained network is (4: the per-step
 # accuracies join the metrics).
@@ -276,6 +284,12 @@ def validate(cfg: Config) -> None:
     _check_int("study", cfg.study, 0, 3)
     _check_choice("reduction", cfg.reduction, REDUCTIONS)
     _check_choice("feedback", cfg.feedback, FEEDBACKS)
+    _check_rate("closed_share", cfg.closed_share)
+    if cfg.closed_share > 1:
+        _fail("closed_share", f"is a probability, must be in [0, 1], got {cfg.closed_share}")
+    if cfg.closed_share and cfg.feedback != "mix":
+        _fail("closed_share", f"is the mix's share of closed-loop sequences; it needs "
+                              f"feedback = \"mix\" (got feedback {cfg.feedback!r})")
     _check_choice("targets", cfg.targets, TARGET_SCALINGS)
     _check_choice("optimizer", cfg.optimizer, OPTIMIZERS)
     _check_rate("momentum", cfg.momentum)

@@ -62,11 +62,13 @@ def sequence_losses(out: network.Outputs, tg: Targets, scene: render.Scene):
 
 
 def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
-           reduction: str = "sum", encoder: str = "local", feedback: str = "closed"
-           ) -> tuple[Losses, network.Outputs]:
+           reduction: str = "sum", encoder: str = "local", feedback: str = "closed",
+           closed: jax.Array | None = None) -> tuple[Losses, network.Outputs]:
+    """The batch's reduced losses and outputs; ``closed`` [n_sub * 10]: a mix's closed-loop
+    sequences (``network.hands_of``)."""
     seqs = sequences(batch)
     out = encoders.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
-                          encoder=encoder, feedback=feedback)
+                          encoder=encoder, feedback=feedback, closed=closed)
     ce, sse = sequence_losses(out, seqs.targets, scene)
     reduce = jnp.sum if reduction == "sum" else jnp.mean
     return Losses(reduce(ce), reduce(sse)), out
@@ -111,15 +113,17 @@ def _adam_direction(state: dict, g, t):
 def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
                batch: Batch, etas: jax.Array, *, train_number: bool = True,
                reduction: str = "sum", encoder: str = "local", grad_mask: dict | None = None,
-               optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed"):
+               optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed",
+               closed: jax.Array | None = None):
     """One update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, opt_state,
     losses).
 
     With ``train_number`` False (gesture pre-training) only the gesture loss trains, and
     the Number output layer is not touched at all, so it stays bitwise unchanged (such a
     stage has no number rate: config checks eta_num = 0). ``grad_mask`` ({layer: {leaf:
-    0/1}}, ``padding.width_mask``): a padded network's padding is not updated."""
-    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback)[0]
+    0/1}}, ``padding.width_mask``): a padded network's padding is not updated. ``closed``:
+    a mix's closed-loop sequences (``feedback = "mix"``)."""
+    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback, closed)[0]
     if optimizer == "adam":
         t = opt_state["step"] + 1
         if train_number:

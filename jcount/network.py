@@ -166,21 +166,28 @@ class Hands(NamedTuple):
     puppet: jax.Array    # [15, B] int32 the puppet's hand
 
 
-def hands_of(tg: Targets, feedback: str = "closed") -> Hands:
+def hands_of(tg: Targets, feedback: str = "closed", closed: jax.Array | None = None
+             ) -> Hands:
     """The hands of a batch's steps. Closed (evaluation always): the own hand follows the
     network's own gestures. Teacher (training's ``feedback = "teacher"``): at step t it is
     the hand of step t-1's *target* posture (none at t = 0, nor at base), as a pipeline
     that pre-renders the sequences would, so every step's frame is known before the
-    scan."""
+    scan. Mix (scheduled sampling): ``closed`` [B] bool says which sequences are closed
+    loop; the others are teacher-forced."""
     if feedback not in FEEDBACKS:
         raise ValueError(f"unknown feedback {feedback!r}; known: {FEEDBACKS}")
+    if (feedback == "mix") != (closed is not None):
+        raise ValueError("feedback \"mix\" needs the closed sequences (``closed``), and "
+                         "only it takes them")
     batch = tg.gesture.shape[0]
-    if feedback == "teacher":
+    if feedback == "closed":
+        given = jnp.full((N_STEPS, batch), render.NO_HAND, jnp.int32)
+    else:
         given = jnp.concatenate([jnp.full((batch, 1), render.NO_HAND, jnp.int32),
                                  tg.gesture[:, :-1].astype(jnp.int32)], axis=1).T
-    else:
-        given = jnp.full((N_STEPS, batch), render.NO_HAND, jnp.int32)
-    return Hands(jnp.full((batch,), feedback == "closed"), given, tg.puppet_hand.T)
+    if closed is None:
+        closed = jnp.full((batch,), feedback == "closed")
+    return Hands(closed, given, tg.puppet_hand.T)
 
 
 def gesture_loop(advance, h0, hands: Hands, gestures, emit):
@@ -203,14 +210,15 @@ def gesture_loop(advance, h0, hands: Hands, gestures, emit):
 
 
 def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
-           seqs: Sequences, *, feedback: str = "closed") -> Outputs:
+           seqs: Sequences, *, feedback: str = "closed",
+           closed: jax.Array | None = None) -> Outputs:
     """Run the 15 steps for every sequence, composing and encoding every step's image
     (the reference every fast encoder is tested against, ``jcount.encoders``).
     ``balls`` [L, H, W]: the layouts' ball images. ``feedback``: the own hand is that of
     the posture nearest the last gesture output ("closed", always in evaluation) or of
-    the last step's target ("teacher")."""
+    the last step's target ("teacher"), or by sequence (``closed``, "mix")."""
     tg = seqs.targets
-    hands = hands_of(tg, feedback)
+    hands = hands_of(tg, feedback, closed)
 
     def advance(h4, own, puppet):
         frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], own,

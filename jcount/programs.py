@@ -42,6 +42,8 @@ class Knobs(NamedTuple):
     acts: jax.Array      # [R, 3] int32 activations (conv, Hidden 3, Hidden 4), indices
                          # into config.ACTIVATIONS
     widths: jax.Array    # [R, 2] int32 Hidden 3 and Hidden 4 widths inside padded arrays
+    closed_share: jax.Array  # [R] float32 a mix's share of closed-loop sequences
+                             # (``Config.closed_share``; read only with feedback "mix")
 
 
 def config_knobs(cfg: Config, n_runs: int) -> Knobs:
@@ -49,7 +51,20 @@ def config_knobs(cfg: Config, n_runs: int) -> Knobs:
     acts = [config_mod.ACTIVATIONS.index(a) for a in
             (net.conv_activation, net.hidden3_activation, net.hidden4_activation)]
     return Knobs(jnp.tile(jnp.asarray(acts, jnp.int32), (n_runs, 1)),
-                 jnp.tile(jnp.asarray([net.hidden3, net.hidden4], jnp.int32), (n_runs, 1)))
+                 jnp.tile(jnp.asarray([net.hidden3, net.hidden4], jnp.int32), (n_runs, 1)),
+                 jnp.full((n_runs,), cfg.closed_share, jnp.float32))
+
+
+# The mix's draws (which sequences are closed loop) come from a stream of their own of
+# each run's schedule key, so no other draw changes with them.
+MIX_STREAM = 0x6D6978
+
+
+def closed_sequences(key, share, iteration, n_sequences: int) -> jax.Array:
+    """Feedback "mix": [n_sequences] bool, each sequence closed loop with probability
+    ``share`` at ``iteration``, from the run's key."""
+    k = jax.random.fold_in(jax.random.fold_in(key, MIX_STREAM), iteration)
+    return jax.random.bernoulli(k, share, (n_sequences,))
 
 
 # What a sweep group may trace per run (``make_chunk``'s ``traced``).
@@ -110,11 +125,15 @@ def _make_chunk(cfg: Config, stage: StageConfig, encoder: str, batch: int | None
             if stage.schedule is not None:
                 drawn = draw_counting_skill(key, schedule, it, length)
                 skills = jnp.concatenate([fixed, drawn[None]])
+            closed = None
+            if cfg.feedback == "mix":
+                closed = closed_sequences(key, knobs.closed_share, it,
+                                          skills.shape[0] * lay.columns.shape[0])
             params, opt_state, ls = learning.train_step(
                 params, opt_state, run_net, scene, learning.Batch(lay, skills), etas,
                 train_number=stage.train_number, reduction=cfg.reduction, encoder=encoder,
                 grad_mask=mask, optimizer=cfg.optimizer, momentum=cfg.momentum,
-                feedback=cfg.feedback)
+                feedback=cfg.feedback, closed=closed)
             return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
         def frozen(state, it):

@@ -241,8 +241,8 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
                     + (["pointing gesture per step"] if step else [])
                     + ["recitation number"] + (["recitation per step"] if step else []),
                     rows)
-    cal = dict(zip(config_mod.TRAINING_FIELDS,
-                   (getattr(cfg, f) for f in config_mod.TRAINING_FIELDS)))
+    cal = {f: getattr(cfg, f) for f in config_mod.TRAINING_FIELDS
+           if f != "closed_share" or cfg.feedback == "mix"}
     lines += ["", "Training: " + ", ".join(f"{k} {v}" for k, v in cal.items()) +
               f", reduction {cfg.reduction} (the calibrated unknowns: docs/design.md, "
               f"Calibration)."]

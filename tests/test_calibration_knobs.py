@@ -61,6 +61,63 @@ def test_teacher_forced_fast_paths_equal_plain(scene, path):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * scale)
 
 
+def test_mix_shows_each_sequence_its_own_feedback(scene):
+    """Scheduled sampling: the sequences ``closed`` marks see the closed loop's hands, the
+    others the teacher's; all closed is the closed loop, none is teacher forcing."""
+    batch = _batch()
+    seqs = learning.sequences(batch)
+    params = _lively(network.init_params(jax.random.key(3), SMALL))
+    balls = learning.ball_images(scene, batch.layouts)
+    n = seqs.layout.shape[0]
+    closed = jnp.arange(n) % 3 == 0
+    run = lambda fb, c=None: np.asarray(encoders.unroll(params, SMALL, scene, balls, seqs,
+                                                        feedback=fb, closed=c).hand)
+    teacher, loop, mix = run("teacher"), run("closed"), run("mix", closed)
+    c = np.asarray(closed)
+    np.testing.assert_array_equal(mix[c], loop[c])
+    np.testing.assert_array_equal(mix[~c], teacher[~c])
+    assert not np.array_equal(teacher, loop)
+    np.testing.assert_array_equal(run("mix", jnp.ones(n, bool)), loop)
+    np.testing.assert_array_equal(run("mix", jnp.zeros(n, bool)), teacher)
+    with pytest.raises(ValueError, match="needs the closed sequences"):
+        run("mix")
+
+
+@pytest.mark.parametrize("path", ["local", "variants"])
+def test_mixed_fast_paths_equal_plain(scene, path):
+    """A mix's gradients, the puppet's sub-batch included (its closed sequences need the
+    two-hand frames), by the fast paths and by the plain one."""
+    params = _lively(network.init_params(jax.random.key(5), SMALL))
+    batch = _batch(key=7)
+    n = learning.sequences(batch).layout.shape[0]
+    closed = jax.random.bernoulli(jax.random.key(1), 0.5, (n,))
+
+    def grads(path):
+        def f(p):
+            ls, out = learning.losses(p, SMALL, scene, batch, "sum", path, "mix", closed)
+            return ls.number + 2.0 * ls.gesture, (ls, out)
+        return jax.jit(jax.grad(f, has_aux=True))(params)
+
+    (g_fast, (l_fast, o_fast)), (g_plain, (l_plain, o_plain)) = grads(path), grads("plain")
+    np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
+    np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
+    for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_plain)):
+        scale = float(jnp.abs(b).max())
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-4 * scale)
+
+
+def test_the_mix_draws_its_share():
+    from jcount import programs
+    key = jax.random.PRNGKey(0)
+    draws = np.stack([np.asarray(programs.closed_sequences(key, 0.25, it, 40))
+                      for it in range(50)])
+    assert abs(draws.mean() - 0.25) < 0.04                      # 2000 draws: sd 0.01
+    assert not np.array_equal(draws[0], draws[1])               # each iteration its own
+    np.testing.assert_array_equal(programs.closed_sequences(key, 0.25, 7, 40), draws[7])
+    assert not np.asarray(programs.closed_sequences(key, 0.0, 3, 40)).any()
+    assert np.asarray(programs.closed_sequences(key, 1.0, 3, 40)).all()
+
+
 def test_range_targets_span_each_joint():
     limits, spread = postures.gesture_targets("limits"), postures.gesture_targets("range")
     np.testing.assert_allclose(spread.min(0), 0, atol=1e-6)
@@ -145,7 +202,9 @@ def test_sgd_momentum_is_the_velocity_of_the_two_rate_step(scene):
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"feedback": "open"}, "feedback: must be one of closed, teacher"),
+    ({"feedback": "open"}, "feedback: must be one of closed, teacher, mix"),
+    ({"feedback": "mix", "closed_share": 1.5}, "closed_share: is a probability"),
+    ({"closed_share": 0.5}, "closed_share: is the mix's share"),
     ({"targets": "unit"}, "targets: must be one of limits, range"),
     ({"optimizer": "rmsprop"}, "optimizer: must be one of sgd, adam"),
     ({"momentum": 1.0}, "momentum: must be in [0, 1)"),
@@ -170,8 +229,11 @@ def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
     cfg = Config(**UNCALIBRATED)
     keys = {dataclasses.replace(cfg, **change).pretraining_key() for change in (
         {"feedback": "teacher"}, {"targets": "range"}, {"optimizer": "adam"},
-        {"momentum": 0.5}, {"rate_scale": 2.0})}
-    assert len(keys | {cfg.pretraining_key()}) == 6
+        {"momentum": 0.5}, {"rate_scale": 2.0}, {"feedback": "mix", "closed_share": 0.25},
+        {"feedback": "mix", "closed_share": 0.5})}
+    assert len(keys | {cfg.pretraining_key()}) == 8
+    # a config without the mix reads as before the field existed
+    assert "closed_share" not in cfg.to_dict()
     from jcount import studies
     pre = studies.pretraining_config("quick", **UNCALIBRATED)
     assert training.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)

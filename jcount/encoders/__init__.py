@@ -26,14 +26,15 @@ __all__ = ["ENCODERS", "decisions", "unroll"]
 
 def unroll(params: network.Params, net: NetworkConfig, scene: render.Scene,
            balls: jax.Array, seqs: network.Sequences, *, encoder: str = "local",
-           feedback: str = "closed") -> network.Outputs:
+           feedback: str = "closed", closed: jax.Array | None = None) -> network.Outputs:
     """``network.unroll`` by ``encoder``. With teacher forcing (``feedback``) the own
-    hand of a puppet sequence is its target's, always none there, so only the closed loop
-    needs the two-hand frames."""
+    hand of a puppet sequence is its target's, always none there, so only a closed loop
+    (or a mix's closed sequences, ``closed``) needs the two-hand frames."""
     if encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {encoder!r}; known: {ENCODERS}")
     if encoder == "plain":
-        return network.unroll(params, net, scene, balls, seqs, feedback=feedback)
-    hands = network.hands_of(seqs.targets, feedback)
+        return network.unroll(params, net, scene, balls, seqs, feedback=feedback,
+                              closed=closed)
+    hands = network.hands_of(seqs.targets, feedback, closed)
     return fast_unroll(params, net, scene, balls, seqs, encoder, hands,
-                       pairs=feedback == "closed")
+                       pairs=feedback != "teacher")

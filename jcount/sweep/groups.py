@@ -46,6 +46,7 @@ def _shape_key(cfg: Config, widths: bool) -> str:
     d.pop("study")
     d.pop("scale")
     d.pop("rate_scale")         # traced: it multiplies the rates
+    d.pop("closed_share", None)  # traced: a mix's share (Knobs)
     return json.dumps(d, sort_keys=True, default=list)
 
 

@@ -37,7 +37,8 @@ def _plan(sweep: Sweep, g: Group) -> training.RunPlan:
     acts = rep([[ACTIVATIONS.index(getattr(c.network, f)) for f in _ACT_FIELDS]
                 for c in cfgs])
     widths = rep([[c.network.hidden3, c.network.hidden4] for c in cfgs])
-    knobs = programs.Knobs(jnp.asarray(acts, jnp.int32), jnp.asarray(widths, jnp.int32))
+    knobs = programs.Knobs(jnp.asarray(acts, jnp.int32), jnp.asarray(widths, jnp.int32),
+                           jnp.asarray(rep([c.closed_share for c in cfgs]), jnp.float32))
     return training.RunPlan(etas, lengths, knobs, g.traced)
 
 
