@@ -3,7 +3,9 @@ through the main trainings is a precondition, design.md "Calibration"): Study 2'
 training, its first 150 iterations, from the seeds' pre-trained networks (the calibrated
 defaults; the pre-training cache is used or filled), with Adam or SGD at the paper's
 rates and at twice them, with skills 1-3 and none or one of the counting skills (which
-sub-batch does it), and with the defaults' rates ramped up in steps (x0.1 for the
+sub-batch does it), with scheduled sampling (a share of the training sequences closed
+loop, in the pre-training too: its own pre-trained networks), and with the defaults'
+rates ramped up in steps (x0.1 for the
 first 50 iterations, x0.3 for the next 50; each step a stage of its own, so Adam's state
 starts fresh at each, and its evaluations use that stage's own fresh test layouts: an
 approximation of a warm-up that needs no new config value).
@@ -38,7 +40,11 @@ VARIANTS = {"adam x2 (the defaults)": {}, "adam x1": {"rate_scale": 1.0},
             "adam x2, skills 1-3 only": {"skills": ()},
             "adam x2, skills 1-3 + count_point": {"skills": ("count_point",)},
             "adam x2, skills 1-3 + count_nopoint": {"skills": ("count_nopoint",)},
-            "adam x2, skills 1-3 + puppet": {"skills": ("puppet",)}}
+            "adam x2, skills 1-3 + puppet": {"skills": ("puppet",)},
+            # scheduled sampling (calibration phase 3) in the pre-training and the main
+            # training: a tenth of the sequences closed loop
+            "adam x2, mixed feedback (closed share 0.1)": {
+                "pretraining": {"feedback": "mix", "closed_share": 0.1}}}
 KEPT = ("do_nothing", "pointing", "recitation")
 STEP = 50   # iterations per ramp step (one evaluation interval)
 
@@ -46,13 +52,14 @@ STEP = 50   # iterations per ramp step (one evaluation interval)
 def compare(n_seeds: int, iterations: int) -> dict:
     seeds = list(range(n_seeds))
     base = studies.study_config(2, "paper")
-    params, _ = cache.pretrain(base, seeds)
     out = {"seeds": seeds, "iterations": iterations, "variants": {}}
     for name, values in VARIANTS.items():
         values = dict(values)
         ramp = values.pop("ramp", ())
         counting = values.pop("skills", None)
-        cfg = dataclasses.replace(base, test_batches=10, **values)
+        trained = dataclasses.replace(base, **values.pop("pretraining", {}))
+        params, _ = cache.pretrain(trained, seeds)
+        cfg = dataclasses.replace(trained, test_batches=10, **values)
         main = dataclasses.replace(cfg.main, iterations=iterations)
         if counting is not None:
             main = dataclasses.replace(main, skills=KEPT + counting)
