@@ -28,7 +28,7 @@ def _pretrained_dir(cfg: Config) -> Path:
     return cache_dir() / "pretrained" / cfg.pretraining_key()
 
 
-def _seed_file(cfg: Config, seed: int) -> Path:
+def seed_file(cfg: Config, seed: int) -> Path:
     return _pretrained_dir(cfg) / f"seed-{seed}.npz"
 
 
@@ -37,11 +37,13 @@ def digest_of(*parts) -> str:
     return config_mod._digest([str(p) for p in parts])
 
 
-def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | None = None):
+def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | None = None,
+             on_chunk=None):
     """The pre-trained networks of ``seeds`` (params with a seed axis, and the metrics of
-    the pre-training stages), from the cache, training the seeds it lacks."""
+    the pre-training stages), from the cache, training the seeds it lacks
+    (``on_chunk(iterations)`` after each of their chunks)."""
     seeds = [int(s) for s in seeds]
-    missing = [s for s in seeds if not _seed_file(cfg, s).exists()]
+    missing = [s for s in seeds if not seed_file(cfg, s).exists()]
     if missing:
         stages = cfg.pretraining
         digest = digest_of(cfg.pretraining_key(), missing)
@@ -51,13 +53,13 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
         params = init_params(cfg, seed_keys(missing))
         params, metrics = run_stages(cfg, stages, 0, missing, params, ckpt_path=ckpt_path,
                                      digest=digest, resume=resume, progress=progress,
-                                     stop_after=stop_after)
+                                     stop_after=stop_after, on_chunk=on_chunk)
         for i, s in enumerate(missing):
             arrays = flatten_params(jax.tree.map(lambda a, i=i: a[i], params))
             for stage, m in metrics.items():
                 arrays.update({f"metrics/{stage}/{k}": (v[i] if k != "iterations" else v)
                                for k, v in m.items()})
-            save_npz(_seed_file(cfg, s), arrays)
+            save_npz(seed_file(cfg, s), arrays)
         ckpt_path.unlink(missing_ok=True)
     return load_pretrained(cfg, seeds)
 
@@ -67,7 +69,7 @@ def load_pretrained(cfg: Config, seeds):
     one = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), one)
     per_seed, metrics = [], {s.name: {} for s in cfg.pretraining}
     for s in seeds:
-        path = _seed_file(cfg, s)
+        path = seed_file(cfg, s)
         z = load_npz(path, "pre-trained network",
                      "delete it and that seed is pre-trained again")
         per_seed.append(unflatten_params(z, one, where=f"pre-trained network {path}"))

@@ -80,7 +80,7 @@ def _cmd_study(args: argparse.Namespace) -> None:
         print(f"{args.scale} scale (the study's [quick] table; --scale paper runs it as "
               f"written): " + ", ".join(changes), file=sys.stderr)
     summary = run.run_study(cfg, range(args.seeds), out, resume=args.resume,
-                            progress=not args.quiet)
+                            progress=not args.quiet, cluster=_cluster(args))
     keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "length",
                                     "count_point", "count_nopoint", "puppet", "wall_s")}
     print(json.dumps(keep))
@@ -100,12 +100,34 @@ def _cmd_report(args: argparse.Namespace) -> None:
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from jcount import sweep
     summary = sweep.run_sweep(args.file, args.out, resume=args.resume,
-                              progress=not args.quiet, one_by_one=args.one_by_one)
+                              progress=not args.quiet, one_by_one=args.one_by_one,
+                              cluster=_cluster(args))
     best = summary["best"]
     print(f"{summary['points']} points x {len(summary['seeds'])} seeds in "
           f"{summary['groups']} program(s), {summary['wall_s']} s; best: point "
           f"{best['point']} {summary['score']} {best['mean']:.3f}")
     print(f"wrote {args.out}/points.csv, points.json, best.toml, summary.json, figures/")
+
+
+def _cluster(args: argparse.Namespace):
+    """``--ray [ADDRESS]``: a ``cluster.Cluster`` (checked for Ray before anything runs)."""
+    if args.ray is None:
+        return None
+    from jcount import cluster
+    cluster.require_ray()
+    return cluster.Cluster(None if args.ray == LOCAL else args.ray, args.task_cpus)
+
+
+def ray_options(p) -> None:
+    p.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
+                   help="run on Ray (pip install -e '.[ray]'): one task per group of runs; "
+                        "no ADDRESS starts a local cluster, else join a running one "
+                        "(e.g. auto, or HEAD:6379)")
+    p.add_argument("--task-cpus", type=_positive_int, default=1,
+                   help="with --ray: the CPUs (JAX devices) each task holds [%(default)s]")
+
+
+LOCAL = "<local>"
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
@@ -154,6 +176,7 @@ def make_parser() -> argparse.ArgumentParser:
                        help="continue the run in --out from its last checkpoint")
     study.add_argument("--no-report", action="store_true",
                        help="skip report.md and figures/ (make them later: jcount report)")
+    ray_options(study)
     study.set_defaults(run=_cmd_study)
 
     rep = sub.add_parser("report", help="statistics, figures and report.md of a study run")
@@ -170,6 +193,7 @@ def make_parser() -> argparse.ArgumentParser:
     sw.add_argument("--one-by-one", action="store_true",
                     help="run every point as its own program (to compare against)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    ray_options(sw)
     sw.set_defaults(run=_cmd_sweep)
 
     bench = sub.add_parser("bench", help="measure training and evaluation throughput")

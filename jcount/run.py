@@ -82,10 +82,13 @@ def _run_in_progress(out: Path) -> bool:
 
 
 def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
-              progress: bool = True, stop_after: int | None = None) -> dict:
+              progress: bool = True, stop_after: int | None = None, cluster=None,
+              on_poll=None) -> dict:
     """Pre-train (or load) ``seeds``, train the study's main stage, and write
     ``out/{config.toml, metrics.npz, summary.json}``. Returns the summary.
-    ``stop_after`` chunks of the main training, raise ``RunInterrupted`` (a test seam)."""
+    ``stop_after`` chunks of the main training, raise ``RunInterrupted`` (a test seam).
+    ``cluster`` (``jcount.cluster.Cluster``): the seeds in shards, as Ray tasks
+    (``on_poll``: its test seam), with the same outputs."""
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise JcountError("a run needs at least one seed")
@@ -106,23 +109,34 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
         with atomic_path(out / "config.toml") as tmp:
             tmp.write_text(run_config_toml(cfg, seeds))
     t0 = time.time()
+    if cluster is not None:
+        from jcount import cluster as cluster_mod
+        if stop_after is not None:
+            raise JcountError("stop_after is the one-process run's test seam")
+        pre_metrics, main, clean = cluster_mod.study_on_ray(
+            cluster, cfg, seeds, out, resume=resume, progress=progress, on_poll=on_poll)
+        return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0, clean)
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
     if in_programs:
         main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
                               progress=progress, stop_after=stop_after)
     else:
-        main = _train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
-                           progress=progress, stop_after=stop_after)
-    metrics = {**pre_metrics, cfg.main.name: main}
+        main = train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
+                          progress=progress, stop_after=stop_after)
+    return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0,
+                   lambda: [f.unlink(missing_ok=True) for f in _search_files(ckpt_path)])
+
+
+def _finish(cfg: Config, seeds, out: Path, metrics: dict, t0: float, clean) -> dict:
+    """Write the run's metrics and summary, then ``clean()`` its checkpoints."""
     write_metrics(out / "metrics.npz", cfg, seeds, metrics)
     summary = summarize(cfg, seeds, metrics, wall_s=time.time() - t0)
     write_summary(out / "summary.json", summary)
-    for f in _search_files(ckpt_path):
-        f.unlink(missing_ok=True)
+    clean()
     return summary
 
 
-def _train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
+def train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
                 digest: str, ckpt: Checkpoint | None, **kw) -> dict[str, np.ndarray]:
     """The main training ``stage`` of every seed (every length of a length search, each
     from the same pre-trained network of its seed): the stage's metrics."""
@@ -143,7 +157,7 @@ def _search_files(ckpt_path: Path) -> list[Path]:
                           sorted(folder.glob("part-*.npz")) if folder.is_dir() else [])
 
 
-def _programs(lengths, per_program: int) -> list[tuple[int, ...]]:
+def length_programs(lengths, per_program: int) -> list[tuple[int, ...]]:
     """The lengths in programs of ``per_program`` each (0: all in one), in order."""
     k = per_program or len(lengths)
     return [tuple(lengths[i:i + k]) for i in range(0, len(lengths), k)]
@@ -162,7 +176,7 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
     folder = ckpt_path.parent
     count = lambda n: done.__setitem__(0, done[0] + 1)
     parts = []
-    for i, group in enumerate(_programs(list(lengths), stage.lengths_per_program)):
+    for i, group in enumerate(length_programs(list(lengths), stage.lengths_per_program)):
         part = folder / f"part-{phase}{i}.npz"
         if resume and part.exists():
             parts.append(load_npz(part, "kept length-search metrics",
@@ -177,8 +191,8 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
         left = None if stop_after is None else stop_after - done[0]
         if left is not None and left <= 0:
             raise RunInterrupted(f"stopped after {done[0]} chunks")
-        m = _train_main(cfg, sub, seeds, params, sub_ckpt, sub_digest, ckpt,
-                        progress=progress, stop_after=left, on_chunk=count)
+        m = train_main(cfg, sub, seeds, params, sub_ckpt, sub_digest, ckpt,
+                       progress=progress, stop_after=left, on_chunk=count)
         save_npz(part, m)
         sub_ckpt.unlink(missing_ok=True)
         parts.append(m)

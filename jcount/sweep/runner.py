@@ -121,11 +121,19 @@ def _group_digest(sweep: Sweep, gi: int) -> str:
 
 def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
               progress: bool = True, one_by_one: bool = False,
-              stop_after: int | None = None, memory_limit: int | None = None) -> dict:
+              stop_after: int | None = None, memory_limit: int | None = None,
+              cluster=None, on_poll=None) -> dict:
     """Run every point of the sweep file ``path`` for its seeds and write the table, the
     best point and the figures to ``out``. ``one_by_one``: every point its own program
     (as running them one after another would), for comparison. ``stop_after`` chunks,
-    raise ``training.RunInterrupted`` (a test seam)."""
+    raise ``training.RunInterrupted`` (a test seam). ``cluster``
+    (``jcount.cluster.Cluster``): each group a Ray task, with the same outputs
+    (``on_poll``: its test seam)."""
+    if cluster is not None:
+        from jcount import cluster as cluster_mod
+        cluster_mod.require_ray()
+        if stop_after is not None:
+            raise JcountError("stop_after is the in-process sweep's test seam")
     sweep = load_sweep(path, memory_limit)
     if one_by_one:
         sweep = sweep._replace(groups=[Group([i], *_group_config(
@@ -159,7 +167,18 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
         bar.set_postfix_str(text)
 
     note()
+
+    def finished(gi: int, metrics: dict) -> None:
+        scores[gi] = _write_group(out, sweep, gi, metrics)
+        (out / "groups" / f"g{gi}.checkpoint.npz").unlink(missing_ok=True)
+        note()
+
     try:
+        if cluster is not None:
+            todo = {gi: (out / "groups" / f"g{gi}.checkpoint.npz", _group_digest(sweep, gi))
+                    for gi in range(len(sweep.groups)) if gi not in scores}
+            cluster_mod.run_groups(cluster, sweep, todo, finished, bar, on_poll)
+            groups_run = len(todo)
         for gi, g in enumerate(sweep.groups):
             if gi in scores:
                 continue
@@ -169,9 +188,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
                                 on_chunk=lambda k, n=n_runs: bar.update(round(k * n)),
                                 stop_after=stop_after)
             groups_run += 1
-            scores[gi] = _write_group(out, sweep, gi, metrics)
-            ckpt.unlink(missing_ok=True)
-            note()
+            finished(gi, metrics)
     finally:
         bar.close()
     table = point_table(sweep, scores, {gi: _read_group(out, sweep, gi)[0]
@@ -185,6 +202,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
                "compiles": sum(getattr(f, "_cache_size", lambda: 0)() for f in compiled),
                "traced": [sorted(g.traced) for g in sweep.groups],
                "one_by_one": one_by_one, "wall_s": round(time.time() - t0, 1),
+               **({"ray": True} if cluster is not None else {}),
                "runs": len(sweep.points) * len(sweep.seeds), "commit": code_commit()}
     summary["points_x_seeds_per_hour"] = (round(3600 * summary["runs"] / summary["wall_s"], 1)
                                           if not done_groups and summary["wall_s"] else None)

@@ -1,0 +1,110 @@
+"""Sweeps and studies through Ray (``--ray``; jcount/cluster.py), on a local cluster of 2
+worker CPUs: the same outputs as in one process, bit for bit, also when a worker is
+killed mid-task; and a clear error where Ray is absent."""
+import dataclasses
+import os
+import signal
+import sys
+
+import numpy as np
+import pytest
+
+from jcount import JcountError, cli, run, sweep
+from jcount.cluster import Cluster, shards_of
+
+from test_run import tiny  # noqa: E402
+from test_sweep import TINY, _write  # noqa: E402
+
+ray = pytest.importorskip("ray")
+LOCAL = Cluster(local_cpus=2)
+
+
+@pytest.fixture(scope="module")
+def cluster(cache):
+    """A local Ray cluster of 2 CPUs (one task each), its workers seeing the module's
+    cache."""
+    from jcount import cluster as cluster_mod
+    cluster_mod.connect(LOCAL)
+    yield LOCAL
+    ray.shutdown()
+
+
+def _npz(path):
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _same_arrays(a: dict, b: dict):
+    assert sorted(a) == sorted(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+@pytest.fixture(scope="module")
+def in_process(cache, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("local")
+    path = _write(tmp, TINY)
+    sweep.run_sweep(path, tmp / "out", progress=False)
+    return path, tmp / "out"
+
+
+def _same_sweep(a, b):
+    assert (a / "points.csv").read_text() == (b / "points.csv").read_text()
+    for g in ("g0.npz", "g1.npz"):
+        _same_arrays(_npz(a / "groups" / g), _npz(b / "groups" / g))
+
+
+def test_a_sweep_through_ray_equals_it_in_process(cluster, in_process, tmp_path):
+    """Each group a task; group 0's worker is killed (SIGKILL, from here) once it has
+    written its first checkpoint, and Ray runs the task again, which resumes from it;
+    group 1 runs undisturbed. Both end as in one process, bit for bit."""
+    path, local = in_process
+    killed = {}
+
+    def kill_group_0(pids, done):
+        ckpt = tmp_path / "ray" / "groups" / "g0.checkpoint.npz"
+        if "group 0" in pids and not killed and ckpt.exists():
+            killed["group 0"] = pids["group 0"]
+            os.kill(pids["group 0"], signal.SIGKILL)
+
+    summary = sweep.run_sweep(path, tmp_path / "ray", progress=False, cluster=cluster,
+                              on_poll=kill_group_0)
+    assert killed and summary["ray"] and summary["groups_run_now"] == 2
+    _same_sweep(tmp_path / "ray", local)
+    assert not list((tmp_path / "ray" / "groups").glob("*.checkpoint.npz"))
+
+
+def test_a_study_in_shards_equals_the_one_process_study(cluster, cache, tmp_path):
+    """Study 3's length search in programs (one length each): 2 shards x 2 programs,
+    the pre-training in 2 shards too; the seeds and runs put back in one order. (Two
+    seeds, so that each worker's program is a shape the one process also compiles.)"""
+    cfg = tiny()
+    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1))
+    os.environ["JCOUNT_CACHE"] = str(tmp_path / "one")  # this process's cache, not the
+    try:                                                  # workers': both pre-train
+        one = run.run_study(cfg, [0, 1], tmp_path / "one", progress=False)
+    finally:
+        os.environ["JCOUNT_CACHE"] = str(cache)
+    two = run.run_study(cfg, [0, 1], tmp_path / "ray", progress=False, cluster=cluster)
+    _same_arrays(_npz(tmp_path / "ray" / "metrics.npz"), _npz(tmp_path / "one" / "metrics.npz"))
+    for k in ("final_number_accuracy", "statistics", "length"):
+        assert two[k] == one[k]
+    assert not list((cache / "runs").rglob("*.npz"))                 # parts cleared
+
+
+def test_shards_cover_the_seeds_in_order():
+    assert shards_of(range(5), 2) == [[0, 1], [2, 3, 4]]
+    assert sum(shards_of(range(30), 4), []) == list(range(30))
+    assert shards_of([3, 4], 8) == [[3], [4]]
+
+
+def test_without_ray_the_flag_names_the_extra(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)          # import ray -> ImportError
+    path = _write(tmp_path, TINY)
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), "--ray"]) == 2
+    assert "pip install -e '.[ray]'" in capsys.readouterr().err
+    assert cli.main(["study", "2", "--ray", "--out", str(tmp_path / "s")]) == 2
+    assert "--ray needs Ray" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
+    with pytest.raises(JcountError, match="optional extra"):
+        sweep.run_sweep(path, tmp_path / "o", progress=False, cluster=LOCAL)
