@@ -24,6 +24,7 @@ from pathlib import Path
 import jcount
 from jcount import sweep
 from jcount.cluster import Cluster, connect
+from jcount.sweep.runner import group_iterations
 
 from _common import write_result
 
@@ -64,11 +65,11 @@ def main() -> None:
     done = Path("results/sweeps/phase1_pointing/summary.json")
     if done.exists():
         rate_from = str(done)
-        rate = (sum(sweep.group_iterations(p1, g) for g in p1.groups)
+        rate = (sum(group_iterations(p1, g) for g in p1.groups)
                 / json.loads(done.read_text())["wall_s"])
     else:
         rate_from = args.sweep
-        rate = sum(sweep.group_iterations(s, g) for g in s.groups) / walls["in_process"]
+        rate = sum(group_iterations(s, g) for g in s.groups) / walls["in_process"]
     per_group = [len(g.points) * 30 * sum(st.iterations for st in g.config.stages)
                  for g in p1.groups]
     projection = {}

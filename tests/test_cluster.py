@@ -13,7 +13,30 @@ from jcount import JcountError, cli, run, sweep
 from jcount.cluster import Cluster, shards_of
 
 from test_run import tiny  # noqa: E402
-from test_sweep import TINY, _write  # noqa: E402
+from test_sweep import _write  # noqa: E402
+
+# Two groups (filter counts) of gesture pre-training only, long enough (20 chunks) for a
+# worker to be killed mid-task; its widths are no other test's, so the jit caches that
+# tests/test_sweep.py counts compiles in stay clean.
+SWEEP = """
+base = 2
+scale = "quick"
+seeds = [1]
+score = "pointing"
+stages = "gesture_pretraining"
+
+[overrides]
+network.hidden3 = 7
+network.hidden4 = 5
+eval_every = 2
+train_batches = 6
+test_batches = 2
+gesture_pretraining.iterations = 40
+
+[axes]
+network.filters = [2, 3]
+gesture_pretraining.eta_gest = [0.004, 0.008]
+"""
 
 ray = pytest.importorskip("ray")
 LOCAL = Cluster(local_cpus=2)
@@ -43,7 +66,7 @@ def _same_arrays(a: dict, b: dict):
 @pytest.fixture(scope="module")
 def in_process(cache, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("local")
-    path = _write(tmp, TINY)
+    path = _write(tmp, SWEEP)
     sweep.run_sweep(path, tmp / "out", progress=False)
     return path, tmp / "out"
 
@@ -100,7 +123,7 @@ def test_shards_cover_the_seeds_in_order():
 
 def test_without_ray_the_flag_names_the_extra(tmp_path, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "ray", None)          # import ray -> ImportError
-    path = _write(tmp_path, TINY)
+    path = _write(tmp_path, SWEEP)
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), "--ray"]) == 2
     assert "pip install -e '.[ray]'" in capsys.readouterr().err
     assert cli.main(["study", "2", "--ray", "--out", str(tmp_path / "s")]) == 2
