@@ -131,3 +131,11 @@ def test_without_ray_the_flag_names_the_extra(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
     with pytest.raises(JcountError, match="optional extra"):
         sweep.run_sweep(path, tmp_path / "o", progress=False, cluster=LOCAL)
+
+
+def test_the_ray_flag_reads_as_a_cluster():
+    parse = lambda *argv: cli._cluster(cli.make_parser().parse_args(list(argv)))
+    assert parse("study", "2") is None
+    assert parse("study", "2", "--ray") == Cluster(None, 1)
+    assert parse("sweep", "f.toml", "--out", "o", "--ray", "head:6379",
+                 "--task-cpus", "16") == Cluster("head:6379", 16)
