@@ -1,6 +1,8 @@
-"""The pre-training cache (design.md "The run"): the two pre-trainings are shared by
-every study, so each seed's pre-trained network is saved once in ``$JCOUNT_CACHE``
-(default ``~/.cache/jcount``), keyed by the config that made it, and reused."""
+"""The network cache (design.md "The run"): the two pre-trainings are shared by every
+study, so each seed's pre-trained network is saved once in ``$JCOUNT_CACHE`` (default
+``~/.cache/jcount``), keyed by the config that made it, and reused. Each seed's final
+network of a study's main training (one length per seed: not a length search) is kept
+there too, keyed by the study's config, so analyses of a run's networks never retrain."""
 from __future__ import annotations
 
 import os
@@ -10,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jcount import JcountError
 from jcount import config as config_mod
 from jcount.checkpoints import (flatten_params, param_shapes, read_checkpoint,
                                 unflatten_params)
@@ -64,9 +67,53 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
     return load_pretrained(cfg, seeds)
 
 
-def load_pretrained(cfg: Config, seeds):
+def _one_seed_shapes(cfg: Config):
     one = param_shapes(cfg, 1)
-    one = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), one)
+    return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), one)
+
+
+def final_file(cfg: Config, seed: int) -> Path:
+    """Where seed ``seed``'s final network of ``cfg``'s main training is kept."""
+    return cache_dir() / "final" / cfg.digest() / f"seed-{seed}.npz"
+
+
+def keep_final(cfg: Config, seeds, params) -> None:
+    """Keep each seed's final main-training network (``params`` with a seed axis)."""
+    for i, s in enumerate(seeds):
+        save_npz(final_file(cfg, int(s)),
+                 flatten_params(jax.tree.map(lambda a, i=i: np.asarray(a[i]), params)))
+
+
+def missing_final(cfg: Config, seeds) -> list[int]:
+    return [int(s) for s in seeds if not final_file(cfg, int(s)).exists()]
+
+
+def load_final(cfg: Config, seeds, rerun: str = ""):
+    """The final main-training networks of ``seeds`` (params with a seed axis), kept by
+    the run that trained them; ``rerun``: the command that makes the missing ones,
+    named in the error."""
+    missing = missing_final(cfg, seeds)
+    if missing:
+        where = cache_dir() / "final" / cfg.digest()
+        raise JcountError(
+            f"the final networks of seeds {_ranges(missing)} are not in {where}"
+            + (f"; make them with: {rerun}" if rerun else ""))
+    one = _one_seed_shapes(cfg)
+    per_seed = [unflatten_params(
+        load_npz(final_file(cfg, s), "final network",
+                 "delete it and rerun the study to make it again"), one,
+        where=f"final network {final_file(cfg, s)}") for s in seeds]
+    return jax.tree.map(lambda *a: jnp.stack(a), *per_seed)
+
+
+def _ranges(seeds) -> str:
+    seeds = sorted(seeds)
+    return (f"{seeds[0]}-{seeds[-1]}" if seeds == list(range(seeds[0], seeds[-1] + 1))
+            and len(seeds) > 1 else ", ".join(map(str, seeds)))
+
+
+def load_pretrained(cfg: Config, seeds):
+    one = _one_seed_shapes(cfg)
     per_seed, metrics = [], {s.name: {} for s in cfg.pretraining}
     for s in seeds:
         path = seed_file(cfg, s)

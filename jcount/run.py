@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import JcountError, analysis
-from jcount.cache import digest_of, cache_dir, pretrain
+from jcount.cache import digest_of, cache_dir, keep_final, pretrain
 from jcount.checkpoints import Checkpoint, read_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_metrics,
@@ -144,8 +144,10 @@ def train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
     k = len(runs) // len(seeds)
     if k > 1:
         params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
-    _, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
-                            ckpt_path=ckpt_path, digest=digest, resume=ckpt, **kw)
+    params, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
+                                 ckpt_path=ckpt_path, digest=digest, resume=ckpt, **kw)
+    if not stage.lengths:       # one run per seed: keep its final network (jcount.cache)
+        keep_final(cfg, seeds, params)
     return metrics[stage.name]
 
 
