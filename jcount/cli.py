@@ -51,12 +51,16 @@ def default_out(study, scale: str) -> str:
     return f"results/{name}" + ("" if scale == "paper" else f"-{scale}")
 
 
+def _seeds(args: argparse.Namespace) -> list[int]:
+    return list(range(args.first_seed, args.first_seed + args.seeds))
+
+
 def _cmd_pretrain(args: argparse.Namespace) -> None:
     from jcount import cache, io, run, studies
     cfg = studies.pretraining_config(args.scale)
     out = args.out or f"results/pretrain-{args.scale}"
     io.writable_path(f"{out}/summary.json", "--out")
-    seeds = list(range(args.seeds))
+    seeds = _seeds(args)
     _, metrics = cache.pretrain(cfg, seeds, progress=not args.quiet)
     summary = run.write_pretraining(out, cfg, seeds, metrics)
     for stage in cfg.pretraining:
@@ -79,8 +83,9 @@ def _cmd_study(args: argparse.Namespace) -> None:
     if changes:
         print(f"{args.scale} scale (the study's [quick] table; --scale paper runs it as "
               f"written): " + ", ".join(changes), file=sys.stderr)
-    summary = run.run_study(cfg, range(args.seeds), out, resume=args.resume,
-                            progress=not args.quiet, cluster=_cluster(args))
+    summary = run.run_study(cfg, _seeds(args), out, resume=args.resume,
+                            progress=not args.quiet, cluster=_cluster(args),
+                            source=str(args.study))
     keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "length",
                                     "count_point", "count_nopoint", "puppet", "wall_s")}
     print(json.dumps(keep))
@@ -95,6 +100,12 @@ def _cmd_report(args: argparse.Namespace) -> None:
     from jcount import report
     path = report.write_report(args.run_dir)
     print(f"wrote {path} and {path.parent / 'figures'}/")
+
+
+def _cmd_beyond(args: argparse.Namespace) -> None:
+    from jcount import beyond_report
+    path = beyond_report.write_beyond(args.run_dir, args.out, progress=not args.quiet)
+    print(f"wrote {path.parent}/beyond.npz, beyond.json, report.md and figures/")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
@@ -150,8 +161,12 @@ def make_parser() -> argparse.ArgumentParser:
 
     def run_options(p, seeds_default):
         p.add_argument("--seeds", type=_positive_int, default=seeds_default,
-                       help="number of seeds, run as one program (seeds 0..N-1) "
+                       help="number of seeds, run as one program (seeds K..K+N-1, "
+                            "K: --first-seed) "
                             "[%(default)s]")
+        p.add_argument("--first-seed", type=_nonneg_int, default=0,
+                       help="the first seed: seeds K..K+N-1 (a second set of seeds: "
+                            "--first-seed 30) [%(default)s]")
         p.add_argument("--scale", choices=("quick", "paper"), default="quick",
                        help="quick: a shortened protocol; paper: the paper's [%(default)s]")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -182,6 +197,16 @@ def make_parser() -> argparse.ArgumentParser:
     rep = sub.add_parser("report", help="statistics, figures and report.md of a study run")
     rep.add_argument("run_dir", help="a folder a study wrote (config.toml, metrics.npz)")
     rep.set_defaults(run=_cmd_report)
+
+    bey = sub.add_parser("beyond", help="analyses beyond the paper of a study's final "
+                                        "networks: the puppet-incorrect condition, the "
+                                        "anatomy of errors, Hidden 4 over a count")
+    bey.add_argument("run_dir", help="a folder a study wrote (its final networks are in "
+                                     "the cache)")
+    bey.add_argument("--out", default=None,
+                     help="output folder [results/beyond/<run folder's name>]")
+    bey.add_argument("--quiet", action="store_true", help="no progress bar")
+    bey.set_defaults(run=_cmd_beyond)
 
     sw = sub.add_parser("sweep", help="a hyperparameter grid (sweeps/*.toml): every point "
                                       "and seed, points sharing shapes as one program")

@@ -204,6 +204,15 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     return lines
 
 
+def rerun_command(run: Run, n_seeds: int) -> str:
+    """The ``jcount study`` command of the run (its study file and first seed, as its
+    summary records them), without ``--out``."""
+    summary = run.summary or {}
+    first = (summary.get("seed_list") or list(run.seeds) or [0])[0]
+    return (f"jcount study {summary.get('source', run.config.study)} --seeds {n_seeds}"
+            + (f" --first-seed {first}" if first else "") + f" --scale {run.config.scale}")
+
+
 def report_text(run: Run, st: dict, figs: list[str]) -> str:
     cfg = run.config
     study = cfg.study
@@ -215,7 +224,7 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
              f"{studies.description(study)}. {st['seeds']} seeds, scale `{cfg.scale}`, "
              f"main training {cfg.main.iterations} iterations"
              + (f" (lengths {st['lengths']})" if len(st["lengths"]) > 1 else "") + ".",
-             f"Rerun: `jcount study {study} --seeds {st['seeds']} --scale {cfg.scale} "
+             f"Rerun: `{rerun_command(run, st['seeds'])} "
              f"--out {run.path.parent / (run.path.name + '-rerun')}` (a folder of its own: "
              f"a run never overwrites one); "
              f"this report: `jcount report {run.path}`. Accuracy: number accuracy (all 15 "

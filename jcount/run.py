@@ -83,12 +83,13 @@ def _run_in_progress(out: Path) -> bool:
 
 def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
               progress: bool = True, stop_after: int | None = None, cluster=None,
-              on_poll=None) -> dict:
+              on_poll=None, source: str | None = None) -> dict:
     """Pre-train (or load) ``seeds``, train the study's main stage, and write
     ``out/{config.toml, metrics.npz, summary.json}``. Returns the summary.
     ``stop_after`` chunks of the main training, raise ``RunInterrupted`` (a test seam).
     ``cluster`` (``jcount.cluster.Cluster``): the seeds in shards, as Ray tasks
-    (``on_poll``: its test seam), with the same outputs."""
+    (``on_poll``: its test seam), with the same outputs. ``source``: the study as the
+    command line named it (1, 2, 3 or a study file), for the report's rerun command."""
     seeds = [int(s) for s in seeds]
     if not seeds:
         raise JcountError("a run needs at least one seed")
@@ -115,7 +116,8 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             raise JcountError("stop_after is the one-process run's test seam")
         pre_metrics, main, clean = cluster_mod.study_on_ray(
             cluster, cfg, seeds, out, resume=resume, progress=progress, on_poll=on_poll)
-        return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0, clean)
+        return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0, clean,
+                       source)
     params, pre_metrics = pretrain(cfg, seeds, progress=progress)
     if in_programs:
         main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
@@ -124,13 +126,17 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
         main = train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
                           progress=progress, stop_after=stop_after)
     return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0,
-                   lambda: [f.unlink(missing_ok=True) for f in _search_files(ckpt_path)])
+                   lambda: [f.unlink(missing_ok=True) for f in _search_files(ckpt_path)],
+                   source)
 
 
-def _finish(cfg: Config, seeds, out: Path, metrics: dict, t0: float, clean) -> dict:
+def _finish(cfg: Config, seeds, out: Path, metrics: dict, t0: float, clean,
+            source: str | None = None) -> dict:
     """Write the run's metrics and summary, then ``clean()`` its checkpoints."""
     write_metrics(out / "metrics.npz", cfg, seeds, metrics)
     summary = summarize(cfg, seeds, metrics, wall_s=time.time() - t0)
+    if source is not None and source != str(cfg.study):
+        summary["source"] = source
     write_summary(out / "summary.json", summary)
     clean()
     return summary

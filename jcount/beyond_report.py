@@ -1,0 +1,280 @@
+"""``jcount beyond RUN_DIR``'s outputs (design.md "Beyond the paper"): the per-seed
+arrays (``beyond.npz``), their statistics over seeds (``beyond.json``), ``report.md``
+and ``figures/``, in a folder of their own (``results/beyond/<run>``)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from jcount import JcountError, anatomy, analysis, beyond, puppet
+from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
+from jcount.skills import COUNTING
+
+LABEL = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
+         "puppet": "counting with a pointing puppet", "recitation": "recitation"}
+NUMEROSITIES = np.arange(1, 11)
+
+
+def _rate(num, den):
+    """Per seed, the mean over the numerosities that have sequences of num / den."""
+    with np.errstate(all="ignore"):
+        r = num / den
+    return np.nanmean(np.where(den > 0, r, np.nan), axis=-1)
+
+
+def _mci(x) -> dict:
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return {"mean": float("nan"), "ci": float("nan"), "seeds": 0}
+    m, h = analysis.mean_ci(x)
+    return {"mean": float(m), "ci": float(h), "seeds": int(len(x))}
+
+
+def _paired(a, b) -> dict:
+    from scipy import stats
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 2 or np.allclose(a[ok], b[ok]):
+        return {"t": float("nan"), "df": int(ok.sum()) - 1, "p": float("nan")}
+    t, p = stats.ttest_rel(a[ok], b[ok])
+    return {"t": float(t), "df": int(ok.sum()) - 1, "p": float(p)}
+
+
+def puppet_statistics(r: dict) -> dict:
+    """Per error: number accuracy, final answers right and following the puppet (each
+    seed's mean over the numerosities the error is possible at), against the correct
+    puppet on those numerosities (paired over seeds)."""
+    n, out = r["puppet_n"], {}
+    for e, name in enumerate(puppet.ERRORS):
+        on = n[:, e] > 0                                        # [S, 10]
+        row = {}
+        for what in ("right", "final", "follows"):
+            mine = _rate(r[f"puppet_{what}"][:, e], n[:, e])
+            row[what] = _mci(mine)
+            if e:
+                base = _rate(np.where(on, r[f"puppet_{what}"][:, 0], 0),
+                             np.where(on, n[:, 0], 0))
+                row[f"{what}_correct_puppet"] = _mci(base)
+                row[f"{what}_vs_correct"] = _paired(mine, base)
+        offsets = r["puppet_offsets"][:, e].sum(axis=0)
+        row["final_minus_n"] = {str(o): float(c / max(offsets.sum(), 1))
+                                for o, c in zip(beyond.OFFSETS, offsets)}
+        kinds = r["puppet_word_errors"][:, e].sum(axis=0)
+        row["wrong_by_kind"] = dict(zip(anatomy.WORD_ERRORS,
+                                        (kinds / max(kinds.sum(), 1)).tolist()))
+        row["sequences_per_seed"] = int(n[0, e].sum())
+        out[name] = row
+    return out
+
+
+def anatomy_statistics(r: dict) -> dict:
+    """Word errors per counting skill (shares of the wrong sequences, all seeds
+    pooled), and in counting with pointing, the pointing errors beside them."""
+    out = {}
+    for i, skill in enumerate(COUNTING):
+        kinds = r["word_errors"][:, i]
+        total = kinds.sum()
+        out[skill] = {"wrong": float(total / r["sequences"][:, i].sum()),
+                      "by_kind": dict(zip(anatomy.WORD_ERRORS,
+                                          (kinds.sum(0) / max(total, 1)).tolist()))}
+    cross = r["cross"]                                          # [S, 6 point, 6 word]
+    pooled = cross.sum(0)
+    rows = ["none"] + list(anatomy.POINT_ERRORS)
+    cols = ["right"] + list(anatomy.WORD_ERRORS)
+    with np.errstate(all="ignore"):
+        wrong_if = lambda c, rows_: c[..., rows_, 1:].sum((-1, -2)) / c[..., rows_, :].sum((-1, -2))
+        after_error = wrong_if(cross, slice(1, None))           # [S]
+        after_none = wrong_if(cross, slice(0, 1))
+    lags = r["lags"].sum(0)
+    both = max(lags.sum(), 1)
+    at = lambda lag: float(lags[list(beyond.LAGS).index(lag)] / both)
+    follows = r["follows_own"].sum(0)
+    out["pointing"] = {
+        "cross": {p: dict(zip(cols, map(int, pooled[i]))) for i, p in enumerate(rows)},
+        "sequences_with_pointing_error": float(pooled[1:].sum() / pooled.sum()),
+        "wrong_after_pointing_error": _mci(after_error),
+        "wrong_without_pointing_error": _mci(after_none),
+        "wrong_after_vs_without": _paired(after_error, after_none),
+        "lag": {"same_step": at(0), "next_step": at(1),
+                "word_first": float(lags[beyond.LAGS < 0].sum() / both),
+                "later": float(lags[beyond.LAGS > 1].sum() / both),
+                "sequences": int(lags.sum())},
+        "final_is_own_points": float(follows[0] / max(follows[1], 1)),
+        "wrong_with_pointing_error": int(follows[1]),
+    }
+    return out
+
+
+def hidden4_statistics(r: dict) -> dict:
+    names = list(beyond.PCA_SKILLS)
+    rho = r["h4_rho"]
+    pairs = [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    return {
+        "explained": [_mci(r["h4_explained"][:, c]) for c in range(beyond.N_COMPONENTS)],
+        "rho": {s: dict(_mci(rho[:, i]), above_0_9=float(np.mean(rho[:, i] > 0.9)))
+                for i, s in enumerate(names)},
+        "rho_pointing_vs_no_pointing": _paired(rho[:, 0], rho[:, 1]),
+        "apart": {f"{a}-{b}": _mci(r["h4_apart"][:, k]) for k, (a, b) in enumerate(pairs)},
+    }
+
+
+def statistics(r: dict) -> dict:
+    return {"puppet": puppet_statistics(r), "anatomy": anatomy_statistics(r),
+            "hidden4": hidden4_statistics(r)}
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.1f} %"
+
+
+def _ci(d: dict) -> str:
+    return f"{_pct(d['mean'])} ± {_pct(d['ci'])}" if d["seeds"] else "n/a"
+
+
+def _p(d: dict) -> str:
+    if not np.isfinite(d["p"]):
+        return "n/a"
+    return f"t({d['df']}) = {d['t']:.2f}, " + ("p < 0.001" if d["p"] < 0.001
+                                               else f"p = {d['p']:.3f}")
+
+
+def _table(header, rows) -> list[str]:
+    return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(map(str, r)) + " |" for r in rows])
+
+
+def report_text(meta: dict, st: dict, figs: list[str]) -> str:
+    pu, an, h4 = st["puppet"], st["anatomy"], st["hidden4"]
+    lines = [f"# Beyond the paper: {meta['run']}", "",
+             f"The final networks of `{meta['run']}` ({meta['seeds']} seeds, study "
+             f"{meta['study']}, scale `{meta['scale']}`) on the standard test set of their "
+             f"main training, with no more training. This report: `{meta['command']}` "
+             f"(docs/design.md, \"Beyond the paper\"). Means over seeds with 95 % CIs; "
+             f"paired t-tests over seeds.", "",
+             "## The puppet-incorrect condition", "",
+             "Alibali & DiRusso's condition 6, which the paper left out: the puppet skips a "
+             "ball, or points at one ball twice (every ball of every test layout in turn; "
+             "a skip needs two balls, a double point at most nine). The network's words "
+             "are right when they count the balls. A count that follows the puppet ends "
+             "on its points made: one short after a skip, one long after a double point.",
+             ""]
+    rows = []
+    for name in puppet.ERRORS:
+        d = pu[name]
+        vs = lambda w: (f"{_ci(d[w + '_correct_puppet'])}; {_p(d[w + '_vs_correct'])}"
+                        if name != "correct" else "")
+        rows.append([name, d["sequences_per_seed"], _ci(d["right"]), _ci(d["final"]),
+                     _ci(d["follows"]), vs("right"), vs("final")])
+    lines += _table(["puppet", "sequences per seed", "number accuracy", "final answer n",
+                     "final answer = puppet's points", "correct puppet, same n: number; "
+                     "vs", "correct puppet, same n: final; vs"], rows)
+    lines += ["", "The final answer minus n (share of sequences):", ""]
+    offs = [str(o) for o in beyond.OFFSETS]
+    lines += _table(["puppet"] + [("<= " if o == offs[0] else ">= " if o == offs[-1] else "")
+                                  + o for o in offs],
+                    [[name] + [_pct(pu[name]["final_minus_n"][o]) for o in offs]
+                     for name in puppet.ERRORS])
+    lines += ["", "## The anatomy of counting errors", "",
+              "Each wrong counting sequence by what its words did (`jcount/anatomy.py`): "
+              "a skipped word (a word follows the one before by two or more), a repeated "
+              "word (held, then counting on), stopped early or went on past the last ball "
+              "(words in order, held at the wrong one), other (a zero or a word going "
+              "down). Shares of the wrong sequences, all seeds pooled.", ""]
+    rows = [[LABEL[s], _pct(an[s]["wrong"])] + [_pct(an[s]["by_kind"][k])
+                                                for k in anatomy.WORD_ERRORS]
+            for s in COUNTING]
+    rows += [[f"puppet-incorrect: {e}", ""] + [_pct(pu[e]["wrong_by_kind"][k])
+                                               for k in anatomy.WORD_ERRORS]
+             for e in puppet.ERRORS[1:]]
+    lines += _table(["condition", "wrong"] + [k.replace("_", " ")
+                                              for k in anatomy.WORD_ERRORS], rows)
+    pt = an["pointing"]
+    lines += ["", "In counting with pointing, its own pointing beside its words: the first "
+              "pointing error of each sequence (against its own earlier points: a column "
+              "with no ball, base while balls are left, a point after the last ball, a "
+              "ball skipped, a ball pointed at again) by the words' error (all seeds, "
+              "sequences):", ""]
+    cols = ["right"] + list(anatomy.WORD_ERRORS)
+    lines += _table(["first pointing error"] + [c.replace("_", " ") for c in cols],
+                    [[p.replace("_", " ")] + [row[c] for c in cols]
+                     for p, row in pt["cross"].items()])
+    lag = pt["lag"]
+    lines += ["",
+              f"- Sequences with a pointing error: {_pct(pt['sequences_with_pointing_error'])}. "
+              f"Counts wrong after a pointing error: {_ci(pt['wrong_after_pointing_error'])}; "
+              f"without one: {_ci(pt['wrong_without_pointing_error'])} "
+              f"({_p(pt['wrong_after_vs_without'])}).",
+              f"- Step by step ({lag['sequences']} sequences with both errors): the first "
+              f"wrong word comes at the step of the first pointing error in "
+              f"{_pct(lag['same_step'])}, at the next step (whose image shows that hand) "
+              f"in {_pct(lag['next_step'])}, later in {_pct(lag['later'])}, and before it "
+              f"in {_pct(lag['word_first'])}.",
+              f"- Of the {pt['wrong_with_pointing_error']} wrong counts with a pointing "
+              f"error, {_pct(pt['final_is_own_points'])} end on the number of points the "
+              f"network made (a count that follows its own pointing).", ""]
+    lines += ["## Hidden 4 over a count", "",
+              "Hidden 4's activations at each counting step (the steps whose word is a new "
+              "one, t < n; recitation: t < 10), principal components fitted per seed on the "
+              "three counting skills' steps together; each skill's mean state at each word "
+              "projected on them. An ordered number line: Spearman's rho between the word "
+              "and the first component (its sign set so the counting skills' pooled rho is "
+              "positive). Apart: the mean distance between two skills' states at the same "
+              "word, in units of one word's step.", ""]
+    lines += [f"Explained variance of components 1-3: "
+              + ", ".join(_ci(e) for e in h4["explained"]) + ".", ""]
+    lines += _table(["skill", "rho (word, component 1)", "seeds with rho > 0.9"],
+                    [[LABEL[s], f"{d['mean']:.3f} ± {d['ci']:.3f}", _pct(d["above_0_9"])]
+                     for s, d in h4["rho"].items()])
+    lines += ["", f"Pointing vs no pointing, rho: {_p(h4['rho_pointing_vs_no_pointing'])}.",
+              ""]
+    lines += _table(["skills", "apart (word steps)"],
+                    [[k.replace("-", " vs "), f"{d['mean']:.2f} ± {d['ci']:.2f}"]
+                     for k, d in h4["apart"].items()])
+    lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
+    return "\n".join(lines) + "\n"
+
+
+def default_out(run_dir: str | Path) -> Path:
+    return Path("results") / "beyond" / Path(run_dir).resolve().name
+
+
+def write_beyond(run_dir: str | Path, out: str | Path | None = None,
+                 progress: bool = True) -> Path:
+    """Analyse the run in ``run_dir`` and write ``out`` (default results/beyond/<run>):
+    ``beyond.npz``, ``beyond.json``, ``report.md``, ``figures/``. Returns the report."""
+    from jcount import beyond_figures, report
+    run = analysis.load_run(run_dir)
+    beyond.check_run(run)
+    out = Path(out) if out is not None else default_out(run_dir)
+    if out.exists() and not out.is_dir():
+        raise JcountError(f"--out {out} is a file, not a folder")
+    if out.resolve() == run.path.resolve():
+        raise JcountError("--out must be a folder of its own, not the run's")
+    rerun = f"{report.rerun_command(run, len(run.seeds))} --out {run.path}-rerun"
+    r = beyond.analyse(run, rerun, progress=progress)
+    st = statistics(r)
+    meta = {"run": str(run_dir), "seeds": len(run.seeds), "seed_list": list(run.seeds),
+            "study": run.config.study, "scale": run.config.scale,
+            "config_digest": run.config.digest(), "commit": code_commit(),
+            "command": f"jcount beyond {run_dir} --out {out}"}
+    out.mkdir(parents=True, exist_ok=True)
+    save_npz(out / "beyond.npz", r, compress=True)
+    with atomic_path(out / "beyond.json") as tmp:
+        tmp.write_text(json.dumps(json_safe({**meta, "statistics": st}), indent=1) + "\n")
+    figs = beyond_figures.figures(r, st, out / "figures")
+    with atomic_path(out / "report.md") as tmp:
+        tmp.write_text(report_text(meta, st, figs))
+    return out / "report.md"
+
+
+def load_beyond(path: str | Path) -> tuple[dict, dict]:
+    """A ``write_beyond`` folder: (per-seed arrays, beyond.json)."""
+    path = Path(path)
+    if not (path / "beyond.npz").exists():
+        raise JcountError(f"{path} holds no analysis: run `jcount beyond RUN_DIR --out "
+                          f"{path}` first")
+    r = dict(load_npz(path / "beyond.npz", "analysis", "run jcount beyond again"))
+    return r, json.loads((path / "beyond.json").read_text())

@@ -1,0 +1,76 @@
+# %% [markdown]
+# # Beyond the paper, from its committed results
+#
+# The analyses the paper did not run, on the final networks of Study 2 and of Study 3 at
+# its chosen length (docs/design.md, "Beyond the paper"): the children's puppet-incorrect
+# condition, the anatomy of counting errors, and Hidden 4 over a count.
+#
+# This notebook reads only `results/beyond/` (written by
+# `jcount beyond results/study2 --out results/beyond/study2`, and the same for
+# `results/study3_chosen`), and redraws the figures from the per-seed arrays.
+
+# %%
+from pathlib import Path
+
+from IPython.display import Markdown, display
+
+import jcount
+from jcount import beyond_figures, beyond_report
+from jcount.plotting import pyplot
+
+jcount.configure()  # the XLA flags and CPU devices jcount is measured with
+
+found = {}
+for name in ("study2", "study3_chosen"):
+    for base in (Path("../results/beyond"), Path("results/beyond")):
+        if (base / name / "beyond.npz").exists():
+            found[name] = beyond_report.load_beyond(base / name)
+            break
+    else:
+        print(f"results/beyond/{name} holds no analysis yet")
+
+# %% [markdown]
+# ## The puppet-incorrect condition
+# Does the count follow the puppet: one short after a skipped ball, one long after a
+# double point?
+
+# %%
+plt = pyplot()
+for name, (r, st) in found.items():
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    beyond_figures.puppet_figure(r, ax)
+    ax.set_title(f"{name}: counting with a puppet that errs")
+    display(fig)
+    plt.close(fig)
+    shift = st["statistics"]["puppet"]
+    display(Markdown("\n".join(
+        f"- {e}: final answer n {100 * shift[e]['final']['mean']:.1f} %, on the puppet's "
+        f"points {100 * shift[e]['follows']['mean']:.1f} %" for e in shift)))
+
+# %% [markdown]
+# ## The anatomy of counting errors
+# What the words did, and in counting with pointing, what the hand did at the same steps.
+
+# %%
+for name, (r, st) in found.items():
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    beyond_figures.anatomy_figure(r, axes)
+    fig.suptitle(name)
+    display(fig)
+    plt.close(fig)
+
+# %% [markdown]
+# ## Hidden 4 over a count
+# Each skill's mean state at each word on the first two principal components (one seed),
+# and the order of the words along the first component (every seed).
+
+# %%
+for name, (r, st) in found.items():
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    beyond_figures.hidden4_figure(r, axes)
+    fig.suptitle(name)
+    display(fig)
+    plt.close(fig)
+    h4 = st["statistics"]["hidden4"]
+    display(Markdown("\n".join(f"- {s}: rho {d['mean']:.3f} ± {d['ci']:.3f}"
+                               for s, d in h4["rho"].items())))

@@ -1,0 +1,249 @@
+"""Beyond the paper: the incorrect puppet's hands and the error classifier on hand-made
+cases with known answers, Hidden 4's summary on a made-up number line, the trace against
+the plain network, and ``jcount beyond`` on a tiny run with its bad inputs."""
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jcount import (JcountError, anatomy, analysis, beyond, beyond_report, cache, cli,
+                    learning, network, puppet, run)
+from jcount.config import NetworkConfig
+from jcount.network import Sequences
+from jcount.scene import layouts, render
+from jcount.skills import skill_id, targets
+from jcount.trace import trace
+
+B = 11                                              # base: no hand
+# balls in columns 1, 3, 4 and 8 (rows 2, 0, 4, 1): c_1..c_4 = 1, 3, 4, 8
+COLUMNS = np.array([[-1, 2, -1, 0, 4, -1, -1, -1, 1, -1, -1]])
+
+
+def _hands(error, at, columns=COLUMNS):
+    return np.asarray(puppet.puppet_hands(jnp.asarray(columns), jnp.asarray([error]),
+                                          jnp.asarray([at])))[0].tolist()
+
+
+def test_incorrect_puppet_hands_at_every_step():
+    assert _hands(0, 0) == [B, 1, 3, 4, 8] + [B] * 10            # the correct puppet
+    assert _hands(1, 1) == [B, 3, 4, 8] + [B] * 11               # skips c_1
+    assert _hands(1, 3) == [B, 1, 3, 8] + [B] * 11               # skips c_3
+    assert _hands(1, 4) == [B, 1, 3, 4] + [B] * 11               # skips the last
+    assert _hands(2, 1) == [B, 1, 1, 3, 4, 8] + [B] * 9          # c_1 twice
+    assert _hands(2, 2) == [B, 1, 3, 3, 4, 8] + [B] * 9
+    assert _hands(2, 4) == [B, 1, 3, 4, 8, 8] + [B] * 9          # the last twice
+    one = np.array([[-1] * 10 + [3]])                            # one ball, column 10
+    assert _hands(2, 1, one) == [B, 10, 10] + [B] * 12
+    nine = np.array([[0] * 9 + [-1, -1]])
+    assert _hands(2, 9, nine) == [B] + list(range(9)) + [8] + [B] * 4
+
+
+def test_the_correct_puppet_is_skill_6s():
+    data = layouts.dataset(jax.random.key(3), 2)
+    cols = data.columns.reshape(-1, 11)
+    tg = targets(cols, jnp.full(cols.shape[0], skill_id("puppet")))
+    zeros = jnp.zeros(cols.shape[0], jnp.int32)
+    np.testing.assert_array_equal(puppet.puppet_hands(cols, zeros, zeros), tg.puppet_hand)
+    seqs = puppet.puppet_sequences(cols, jnp.arange(cols.shape[0]), zeros, zeros)
+    for a, b in zip(seqs.targets, tg):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_which_errors_are_possible():
+    assert puppet.valid(1, 1, 1) == False and puppet.valid(2, 1, 2) == True   # noqa: E712
+    assert puppet.valid(9, 2, 9) == True and puppet.valid(10, 2, 1) == False  # noqa: E712
+    assert puppet.valid(4, 1, 5) == False and puppet.valid(4, 2, 0) == False  # noqa: E712
+    layout, error, at = puppet.enumerate_errors(np.arange(1, 11))
+    assert np.sum(error == 0) == 10
+    assert np.sum(error == 1) == sum(range(2, 11)) and np.sum(error == 2) == sum(range(1, 10))
+    assert set(at[(error == 1) & (layout == 3)]) == {1, 2, 3, 4}               # n = 4
+    np.testing.assert_array_equal(puppet.points_made([4, 4, 4], [0, 1, 2]), [4, 3, 5])
+
+
+WORDS = {   # said, n: the error
+    "right": ([1, 2, 3] + [3] * 12, 3),
+    "stopped_early": ([1, 2] + [2] * 13, 3),
+    "went_on": ([1, 2, 3, 4] + [4] * 11, 3),
+    "skipped_word": ([1, 3, 4] + [4] * 12, 4),
+    "skipped_word ": ([2, 3] + [3] * 13, 3),                    # "one" left out
+    "repeated_word": ([1, 2, 2, 3] + [3] * 11, 3),
+    "repeated_word ": ([1, 1, 2, 3, 4] + [4] * 10, 3),          # and past the last ball
+    "other": ([1, 2, 1, 2, 3] + [3] * 10, 3),                   # goes down
+    "other ": ([0, 1, 2, 3] + [3] * 11, 3),                     # "zero" in a count
+}
+
+
+def test_word_errors_of_hand_made_sequences():
+    said = np.array([s for s, _ in WORDS.values()])
+    n = np.array([k for _, k in WORDS.values()])
+    got = anatomy.word_errors(said, n)
+    want = [-1 if k == "right" else anatomy.WORD_ERRORS.index(k.strip()) for k in WORDS]
+    assert got.tolist() == want
+    assert anatomy.first_word_error(said, n).tolist() == [-1, 2, 3, 1, 0, 2, 1, 2, 0]
+
+
+POINTS = [   # pointed postures (balls at columns 1, 3, 4, 8), each step's error
+    ([1, 3, 4, 8] + [B] * 11, {}),
+    ([1, 4, 8] + [B] * 12, {1: "skipped_ball"}),
+    ([1, 3, 3, 4, 8] + [B] * 10, {2: "pointed_twice"}),
+    ([1, 3, 1, 4, 8] + [B] * 10, {2: "pointed_twice", 3: "skipped_ball"}),
+    ([1, 3, 4, 8, 8] + [B] * 10, {4: "pointed_past"}),
+    ([1, 3] + [B] * 13, {t: "stopped_early" for t in range(2, 15)}),
+    ([1, 2, 3, 4, 8] + [B] * 10, {1: "off_ball"}),
+]
+
+
+def test_pointing_errors_of_hand_made_sequences():
+    pointed = np.array([p for p, _ in POINTS])
+    columns = np.repeat(COLUMNS, len(POINTS), axis=0)
+    errs = anatomy.point_errors(pointed, columns)
+    for row, (_, want) in zip(errs, POINTS):
+        got = {t: anatomy.POINT_ERRORS[e] for t, e in enumerate(row) if e >= 0}
+        assert got == want
+    np.testing.assert_array_equal(anatomy.balls_pointed(pointed[:1], COLUMNS)[0, :5],
+                                  [1, 2, 3, 4, 0])
+    assert anatomy.points_made(pointed, columns).tolist() == [4, 3, 5, 5, 5, 2, 4]
+    step, kind = anatomy.first_point_error(pointed, columns)
+    assert step.tolist() == [-1, 1, 2, 2, 4, 2, 1]
+    assert [anatomy.POINT_ERRORS[k] if k >= 0 else None for k in kind] == [
+        None, "skipped_ball", "pointed_twice", "pointed_twice", "pointed_past",
+        "stopped_early", "off_ball"]
+
+
+def test_errors_of_one_seed_cross_and_lag():
+    """Two counting-with-pointing sequences of n = 4: one whose pointing skips c_2 at
+    step 1 and whose words then stop one short at step 3; one right throughout."""
+    said = np.array([[1, 2, 3, 3] + [3] * 11, [1, 2, 3, 4] + [4] * 11])
+    pointed = np.array([[1, 4, 8] + [B] * 12, [1, 3, 4, 8] + [B] * 11])
+    columns = np.repeat(COLUMNS, 2, axis=0)
+    r = beyond.errors_of(np.stack([said] * 3), pointed, columns, np.array([4, 4]))
+    assert r["word_errors"][0].tolist() == [0, 0, 0, 1, 0]
+    cross = np.zeros((6, 6), int)
+    cross[1 + anatomy.POINT_ERRORS.index("skipped_ball"),
+          1 + anatomy.WORD_ERRORS.index("stopped_early")] = 1
+    cross[0, 0] = 1
+    np.testing.assert_array_equal(r["cross"], cross)
+    assert r["lags"][list(beyond.LAGS).index(2)] == 1 and r["lags"].sum() == 1
+    assert r["follows_own"].tolist() == [1, 1]                  # ends on its 3 points
+
+
+def test_puppet_of_counts_following_and_offsets():
+    n = np.array([4, 4, 4])
+    said = np.array([[1, 2, 3, 4] + [4] * 11,                  # correct puppet: right
+                     [1, 2, 3] + [3] * 12,                     # skip: follows (3)
+                     [1, 2, 3, 4, 5] + [5] * 10])              # double: follows (5)
+    r = beyond.puppet_of(said, n, np.array([0, 1, 2]))
+    assert r["puppet_n"][:, 3].tolist() == [1, 1, 1] and r["puppet_n"].sum() == 3
+    assert r["puppet_right"][:, 3].tolist() == [1, 0, 0]
+    assert r["puppet_follows"][:, 3].tolist() == [1, 1, 1]
+    o = list(beyond.OFFSETS)
+    assert [r["puppet_offsets"][e, o.index(k)] for e, k in ((0, 0), (1, -1), (2, 1))] == [1] * 3
+
+
+def test_hidden4_finds_a_made_up_number_line():
+    """States on a line, word w at w * v (plus an offset per skill, and noise): the first
+    component is that line (rho 1 for every skill), explaining most of the variance."""
+    rng = np.random.default_rng(0)
+    n = np.repeat(np.arange(1, 11), 3)
+    v, off = rng.normal(size=8), rng.normal(size=8)
+    word = np.minimum(np.arange(15)[None, :] + 1, n[:, None])               # [N, 15]
+    h = np.stack([word[..., None] * v + k * off + 0.01 * rng.normal(size=word.shape + (8,))
+                  for k in (0, 1, 1, 0)])
+    r = beyond.hidden4_of(h, n)
+    np.testing.assert_allclose(r["h4_rho"], 1.0)
+    assert r["h4_explained"][0] > 0.9
+    # skills 1 and 2 share the offset: apart 0; skills 0 and 1 differ by |off| / |v|
+    assert r["h4_apart"][3] < 0.02
+    np.testing.assert_allclose(r["h4_apart"][0], np.linalg.norm(off) / np.linalg.norm(v),
+                               rtol=0.02)
+
+
+SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
+
+
+def test_trace_equals_the_plain_network():
+    """The trace (the local path's closed loop) says, points and draws what
+    ``network.unroll`` (every image composed and encoded) does, with an incorrect puppet
+    too, and its Hidden 4 gives the same words."""
+    scene = render.make_scene()
+    data = layouts.dataset(jax.random.key(1), 1)
+    lay = layouts.Layouts(data.columns[0], data.keys[0])
+    p = network.init_params(jax.random.key(2), SMALL)
+    p["hidden4"] = dict(p["hidden4"], w=p["hidden4"]["w"] * 10, u=p["hidden4"]["u"] * 10)
+    p["gesture"] = dict(p["gesture"], w=p["gesture"]["w"] * 30)
+    balls = learning.ball_images(scene, lay)
+    std = learning.sequences(learning.Batch(lay, jnp.arange(6, dtype=jnp.int32)))
+    n = np.asarray(layouts.numerosity(lay.columns))
+    li, e, at = puppet.enumerate_errors(n)
+    bad = puppet.puppet_sequences(lay.columns, jnp.asarray(li), jnp.asarray(e),
+                                  jnp.asarray(at))
+    for seqs in (std, bad):
+        tr = trace(p, SMALL, scene, balls, seqs, hidden4=True)
+        out = network.unroll(p, SMALL, scene, balls, seqs)
+        np.testing.assert_array_equal(tr.said, jnp.argmax(out.logits, -1))
+        np.testing.assert_array_equal(tr.own, out.hand)
+        np.testing.assert_array_equal(tr.pointed, network.nearest_posture(
+            out.gesture, scene.gestures))
+        np.testing.assert_allclose(tr.hidden4 @ p["number"]["w"] + p["number"]["b"],
+                                   out.logits, rtol=1e-4, atol=1e-4)
+    assert len(set(np.asarray(tr.own).ravel().tolist())) > 3     # a lively loop
+
+
+def test_study3_chosen_is_results_study3s_length():
+    from jcount import studies
+    root = Path(__file__).resolve().parents[1]
+    cfg = studies.study_config(str(root / "jcount/studies/study3_chosen.toml"), "paper")
+    chosen = json.loads((root / "results/study3/summary.json").read_text())["length"]
+    assert cfg.main.iterations == chosen and not cfg.main.lengths
+    assert cfg.main.schedule == studies.study_config(3, "paper").main.schedule
+
+
+@pytest.fixture(scope="module")
+def tiny_run(cache, tmp_path_factory):
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_run import tiny
+    out = tmp_path_factory.mktemp("tiny") / "study2"
+    run.run_study(tiny(study=2), [0], out, progress=False)
+    return out
+
+
+def test_beyond_of_a_tiny_run(tiny_run, tmp_path, capsys):
+    out = tmp_path / "beyond"
+    assert cli.main(["beyond", str(tiny_run), "--out", str(out), "--quiet"]) == 0
+    st = json.loads((out / "beyond.json").read_text())
+    assert st["seed_list"] == [0] and (out / "figures" / "hidden4.png").exists()
+    r, _ = beyond_report.load_beyond(out)
+    assert r["puppet_n"].shape == (1, 3, 10)
+    n_test = r["sequences"][0, 0]
+    assert r["puppet_n"][0, 0].sum() == n_test                   # each layout once
+    assert "## The puppet-incorrect condition" in (out / "report.md").read_text()
+
+
+def test_beyond_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
+    assert cli.main(["beyond", str(tmp_path / "nothing")]) == 2
+    assert "is not a folder with a run" in capsys.readouterr().err
+    # a run whose final networks are not in the cache: the error names the seeds and
+    # the command that makes them
+    run_ = analysis.load_run(tiny_run)
+    monkeypatch.setattr(cache, "final_file", lambda cfg, s: tmp_path / f"none-{s}.npz")
+    with pytest.raises(JcountError, match=r"seeds 0 are not in .*make them with: jcount "
+                                          r"study 2 --seeds 1"):
+        beyond.final_networks(run_, "jcount study 2 --seeds 1 --scale quick")
+    monkeypatch.undo()
+    # another run's networks in their place: the check against the recorded accuracies
+    other = dict(np.load(cache.final_file(run_.config, 0)))
+    other = {k: v * 0 for k, v in other.items()}
+    fake = tmp_path / "fake.npz"
+    np.savez(fake, **other)
+    monkeypatch.setattr(cache, "final_file", lambda cfg, s: fake)
+    with pytest.raises(JcountError, match="do not give its recorded accuracies"):
+        beyond.final_networks(run_, "x")
+    monkeypatch.undo()
+    from test_run import tiny
+    search = analysis.Run(tmp_path, tiny(study=3), [0], {}, {})
+    with pytest.raises(JcountError, match="length search: it keeps no final networks"):
+        beyond.check_run(search)
