@@ -26,7 +26,7 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     keys = data.seed_keys(range(n_seeds))
     params = data.init_params(cfg, keys)
     train = data.training_sets(cfg, keys)
-    scene = render.make_scene(cfg.targets)
+    scene = render.scene_of(cfg)
     chunk = programs.make_chunk(cfg, stage, path, seed_batch)
     opt_state = programs.init_opt_state(cfg, params)
     etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
@@ -54,7 +54,7 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     keys = data.seed_keys(range(n_seeds))
     params = data.init_params(cfg, keys)
     tests = data.test_sets(cfg, keys, 0)["all"]
-    scene = render.make_scene(cfg.targets)
+    scene = render.scene_of(cfg)
     evaluate = programs.make_evaluate(cfg)
     mask = jnp.ones((n_seeds,), bool)
     knobs = programs.config_knobs(cfg, n_seeds)

@@ -43,7 +43,7 @@ def final_networks(run: analysis.Run, rerun: str):
     main training's standard test set they give its last recorded accuracies."""
     cfg, seeds = run.config, run.seeds
     params = cache.load_final(cfg, seeds, rerun=rerun)
-    scene = render.make_scene(cfg.targets)
+    scene = render.scene_of(cfg)
     test = main_test_set(cfg, seeds)
     acc = programs.make_evaluate(cfg)(params, scene, test, programs.render_tests()(
         scene, test), jnp.ones(len(seeds), bool), programs.config_knobs(cfg, len(seeds)))
@@ -177,7 +177,7 @@ def analyse(run: analysis.Run, rerun: str, progress: bool = True) -> dict[str, n
     check_run(run)
     params = final_networks(run, rerun)
     cfg, seeds = run.config, run.seeds
-    scene = render.make_scene(cfg.targets)
+    scene = render.scene_of(cfg)
     test = main_test_set(cfg, seeds)
     from tqdm import tqdm
     per_seed = []

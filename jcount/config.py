@@ -18,6 +18,7 @@ from pathlib import Path
 from jcount import JcountError
 from jcount.scene import camera
 from jcount.scene.postures import TARGET_SCALINGS
+from jcount.scene.render import RENDERINGS
 from jcount.skills import SKILLS
 
 ACTIVATIONS = ("relu", "tanh", "sigmoid")
@@ -115,6 +116,9 @@ class Config:
     # teacher-forced. Only "mix" reads it; with any other feedback it must be 0.
     closed_share: float = 0.0
     targets: str = "limits"
+    # How the scene is drawn (``render.RENDERINGS``): "standard", or an alternative for
+    # the robustness of the findings (design.md "Beyond the paper").
+    rendering: str = "standard"
     optimizer: str = "adam"
     momentum: float = 0.0
     rate_scale: float = 2.0
@@ -141,14 +145,16 @@ class Config:
                     del stage[f]
         if d["feedback"] != "mix":      # so digests read the same as before "mix" existed
             del d["closed_share"]
+        if d["rendering"] == "standard":    # and as before renderings existed
+            del d["rendering"]
         return d
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
         d = self.to_dict()
         keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
-                                  "train_batches", "test_batches") + TRAINING_FIELDS
-                if k in d}
+                                  "train_batches", "test_batches", "rendering")
+                + TRAINING_FIELDS if k in d}
         keep["version"] = PRETRAINING_VERSION
         return _digest(keep)
 
@@ -291,6 +297,7 @@ def validate(cfg: Config) -> None:
         _fail("closed_share", f"is the mix's share of closed-loop sequences; it needs "
                               f"feedback = \"mix\" (got feedback {cfg.feedback!r})")
     _check_choice("targets", cfg.targets, TARGET_SCALINGS)
+    _check_choice("rendering", cfg.rendering, tuple(RENDERINGS))
     _check_choice("optimizer", cfg.optimizer, OPTIMIZERS)
     _check_rate("momentum", cfg.momentum)
     if cfg.momentum >= 1:

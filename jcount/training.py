@@ -87,12 +87,12 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
     ``plan``: per-run rates, lengths and network settings (a sweep group).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
-    ``render.make_scene(cfg.targets)`` (an experiment's other gesture targets). Each
+    ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
     stage starts with a fresh optimizer state. Returns ``(params, metrics)``, metrics per
     stage name."""
     keys = seed_keys(seeds)
     n = len(seeds)
-    scene = render.make_scene(cfg.targets) if scene is None else scene
+    scene = render.scene_of(cfg) if scene is None else scene
     train = training_sets(cfg, keys)
     seed_batch = SEED_BATCH if seed_batch is None else seed_batch
     traced = plan.traced if plan else frozenset()

@@ -164,11 +164,13 @@ def test_hidden4_finds_a_made_up_number_line():
 SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
 
 
-def test_trace_equals_the_plain_network():
+@pytest.mark.parametrize("rendering", tuple(render.RENDERINGS))
+def test_trace_equals_the_plain_network(rendering):
     """The trace (the local path's closed loop) says, points and draws what
     ``network.unroll`` (every image composed and encoded) does, with an incorrect puppet
-    too, and its Hidden 4 gives the same words."""
-    scene = render.make_scene()
+    too, and its Hidden 4 gives the same words; in every rendering (the local path's
+    plan holds)."""
+    scene = render.make_scene(rendering=rendering)
     data = layouts.dataset(jax.random.key(1), 1)
     lay = layouts.Layouts(data.columns[0], data.keys[0])
     p = network.init_params(jax.random.key(2), SMALL)
@@ -192,13 +194,36 @@ def test_trace_equals_the_plain_network():
     assert len(set(np.asarray(tr.own).ravel().tolist())) > 3     # a lively loop
 
 
-def test_study3_chosen_is_results_study3s_length():
+@pytest.mark.parametrize("name", ["study3_chosen", "study3_chosen_bright"])
+def test_study3_chosen_is_results_study3s_length(name):
     from jcount import studies
     root = Path(__file__).resolve().parents[1]
-    cfg = studies.study_config(str(root / "jcount/studies/study3_chosen.toml"), "paper")
+    cfg = studies.study_config(str(root / f"jcount/studies/{name}.toml"), "paper")
     chosen = json.loads((root / "results/study3/summary.json").read_text())["length"]
     assert cfg.main.iterations == chosen and not cfg.main.lengths
-    assert cfg.main.schedule == studies.study_config(3, "paper").main.schedule
+    three = studies.study_config(3, "paper")
+    assert cfg.main.schedule == three.main.schedule
+    assert (cfg.rendering == "bright") == name.endswith("bright")
+
+
+def test_a_rendering_is_a_config_of_the_scene():
+    """The bright rendering scales the balls and the hand (same supports, clipped to 1);
+    the standard one is the scene as before, and leaves the digests as they were."""
+    import dataclasses
+
+    from jcount import studies
+    std, bright = render.make_scene(), render.make_scene(rendering="bright")
+    np.testing.assert_array_equal(std.hands, render.hand_images())
+    for a, b, gain in ((std.sprites, bright.sprites, 1.3), (std.hands, bright.hands, 1.5)):
+        np.testing.assert_array_equal(np.asarray(a) > 0, np.asarray(b) > 0)
+        np.testing.assert_allclose(b, np.minimum(np.asarray(a) * gain, 1.0), rtol=1e-6)
+    np.testing.assert_array_equal(std.line, bright.line)
+    cfg = studies.study_config(2, "paper")
+    assert "rendering" not in cfg.to_dict()
+    other = dataclasses.replace(cfg, rendering="bright")
+    assert other.pretraining_key() != cfg.pretraining_key()
+    with pytest.raises(JcountError, match="rendering: must be one of standard, bright"):
+        dataclasses.replace(cfg, rendering="dim")
 
 
 @pytest.fixture(scope="module")

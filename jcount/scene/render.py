@@ -124,15 +124,34 @@ def trigger_line() -> np.ndarray:
     return line
 
 
+# Alternative renderings of the scene (design.md "Beyond the paper": the robustness of
+# the findings): (gain of the ball sprites, gain of the hand silhouette), each clipped to
+# 1 where frames are composed. "bright": brighter balls (their brightest discs saturate,
+# so they also look larger) and a brighter hand (grey 0.45..0.93). Gains change no
+# overlay's support, so the local encoder's static plan (``encoders.local``) holds.
+RENDERINGS = {"standard": (1.0, 1.0), "bright": (1.3, 1.5)}
+
+
 @functools.cache
-def _scene_numpy(targets: str = "limits") -> tuple[np.ndarray, ...]:
-    return ball_sprites(), hand_images(), trigger_line(), postures.gesture_targets(targets)
+def _scene_numpy(targets: str = "limits", rendering: str = "standard"
+                 ) -> tuple[np.ndarray, ...]:
+    balls, hand = RENDERINGS[rendering]
+    return (np.minimum(ball_sprites() * np.float32(balls), 1.0).astype(np.float32),
+            np.minimum(hand_images() * np.float32(hand), 1.0).astype(np.float32),
+            trigger_line(), postures.gesture_targets(targets))
 
 
-def make_scene(targets: str = "limits") -> Scene:
+def make_scene(targets: str = "limits", rendering: str = "standard") -> Scene:
     """The scene banks as device arrays; ``targets``: how the gesture targets are scaled
-    (``postures.gesture_targets``)."""
-    return Scene(*(jnp.asarray(a) for a in _scene_numpy(targets)))
+    (``postures.gesture_targets``); ``rendering``: one of ``RENDERINGS``."""
+    if rendering not in RENDERINGS:
+        raise ValueError(f"unknown rendering {rendering!r}; known: {tuple(RENDERINGS)}")
+    return Scene(*(jnp.asarray(a) for a in _scene_numpy(targets, rendering)))
+
+
+def scene_of(cfg) -> Scene:
+    """The scene of a run's config (its gesture targets and rendering)."""
+    return make_scene(cfg.targets, cfg.rendering)
 
 
 def render_balls(scene: Scene, layout: jax.Array, key: jax.Array) -> jax.Array:
