@@ -83,6 +83,11 @@ class StageConfig:
     # optimizer states and test images are in memory together); the programs run one
     # after another, the fine phase's too. 0: every length in one program.
     lengths_per_program: int = 0
+    # The puppet-incorrect condition in training (design.md "Beyond the paper"): each
+    # sequence of the puppet's sub-batch is, with this probability, one whose puppet
+    # skips a ball or points at one twice (``puppet.training_hands``); its words are
+    # still the balls' count. 0: the puppet is always correct.
+    puppet_errors: float = 0.0
 
     @property
     def n_sub_batches(self) -> int:
@@ -140,7 +145,7 @@ class Config:
         for stage in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
             if not stage["lengths"]:
                 del stage["lengths"]
-            for f in ("refine", "lengths_per_program"):
+            for f in ("refine", "lengths_per_program", "puppet_errors"):
                 if not stage[f]:
                     del stage[f]
         if d["feedback"] != "mix":      # so digests read the same as before "mix" existed
@@ -249,6 +254,13 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
             if abs(sum(probs) - 1.0) > 1e-6:
                 _fail(f"{where}.schedule", f"{end} probabilities must sum to 1, "
                                            f"got {list(probs)} (sum {sum(probs):g})")
+    _check_rate(f"{where}.puppet_errors", stage.puppet_errors)
+    if stage.puppet_errors > 1:
+        _fail(f"{where}.puppet_errors", f"is a probability: must be in 0..1, got "
+                                        f"{stage.puppet_errors}")
+    if stage.puppet_errors and "puppet" not in stage.skills and stage.schedule is None:
+        _fail(f"{where}.puppet_errors", "makes the puppet err: the stage trains no puppet "
+                                        "sequences (skills or a schedule)")
     if not isinstance(stage.lengths, tuple):
         _fail(f"{where}.lengths", f"must be a list of iteration counts, got {stage.lengths!r}")
     if stage.lengths:

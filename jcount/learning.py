@@ -63,10 +63,14 @@ def sequence_losses(out: network.Outputs, tg: Targets, scene: render.Scene):
 
 def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
            reduction: str = "sum", encoder: str = "local", feedback: str = "closed",
-           closed: jax.Array | None = None) -> tuple[Losses, network.Outputs]:
+           closed: jax.Array | None = None, puppet_hand: jax.Array | None = None
+           ) -> tuple[Losses, network.Outputs]:
     """The batch's reduced losses and outputs; ``closed`` [n_sub * 10]: a mix's closed-loop
-    sequences (``network.hands_of``)."""
+    sequences (``network.hands_of``); ``puppet_hand`` [n_sub * 10, 15]: the puppet's
+    hands in place of the correct puppet's (``puppet.training_hands``)."""
     seqs = sequences(batch)
+    if puppet_hand is not None:
+        seqs = seqs._replace(targets=seqs.targets._replace(puppet_hand=puppet_hand))
     out = encoders.unroll(params, net, scene, ball_images(scene, batch.layouts), seqs,
                           encoder=encoder, feedback=feedback, closed=closed)
     ce, sse = sequence_losses(out, seqs.targets, scene)
@@ -114,7 +118,7 @@ def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
                batch: Batch, etas: jax.Array, *, train_number: bool = True,
                reduction: str = "sum", encoder: str = "local", grad_mask: dict | None = None,
                optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed",
-               closed: jax.Array | None = None):
+               closed: jax.Array | None = None, puppet_hand: jax.Array | None = None):
     """One update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, opt_state,
     losses).
 
@@ -122,8 +126,10 @@ def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
     the Number output layer is not touched at all, so it stays bitwise unchanged (such a
     stage has no number rate: config checks eta_num = 0). ``grad_mask`` ({layer: {leaf:
     0/1}}, ``padding.width_mask``): a padded network's padding is not updated. ``closed``:
-    a mix's closed-loop sequences (``feedback = "mix"``)."""
-    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback, closed)[0]
+    a mix's closed-loop sequences (``feedback = "mix"``). ``puppet_hand``: an erring
+    puppet's hands (``losses``)."""
+    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback, closed,
+                            puppet_hand)[0]
     if optimizer == "adam":
         t = opt_state["step"] + 1
         if train_number:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from jcount import config as config_mod
-from jcount import evaluation, learning, network, padding
+from jcount import evaluation, learning, network, padding, puppet
 from jcount.config import Config, StageConfig
 from jcount.devices import over_seeds
 from jcount.scene.layouts import Layouts
@@ -129,11 +129,17 @@ def _make_chunk(cfg: Config, stage: StageConfig, encoder: str, batch: int | None
             if cfg.feedback == "mix":
                 closed = closed_sequences(key, knobs.closed_share, it,
                                           skills.shape[0] * lay.columns.shape[0])
+            batch = learning.Batch(lay, skills)
+            hands = None
+            if stage.puppet_errors:
+                seqs = learning.sequences(batch)
+                hands = puppet.training_hands(key, stage.puppet_errors, it,
+                                              lay.columns[seqs.layout], seqs.targets)
             params, opt_state, ls = learning.train_step(
-                params, opt_state, run_net, scene, learning.Batch(lay, skills), etas,
+                params, opt_state, run_net, scene, batch, etas,
                 train_number=stage.train_number, reduction=cfg.reduction, encoder=encoder,
                 grad_mask=mask, optimizer=cfg.optimizer, momentum=cfg.momentum,
-                feedback=cfg.feedback, closed=closed)
+                feedback=cfg.feedback, closed=closed, puppet_hand=hands)
             return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
         def frozen(state, it):

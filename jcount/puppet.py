@@ -76,6 +76,31 @@ def puppet_sequences(columns: jax.Array, layout: jax.Array, error: jax.Array,
     return Sequences(layout, tg._replace(puppet_hand=puppet_hands(cols, error, at)))
 
 
+# The training draws (``training_hands``) come from a stream of their own of each run's
+# schedule key, so no other draw changes with them.
+TRAINING_STREAM = 0x707570
+
+
+def training_hands(key, share, iteration, columns: jax.Array, tg) -> jax.Array:
+    """The puppet's hands [B, 15] of a training batch's sequences (targets ``tg``, their
+    layouts ``columns`` [B, 11]): each puppet sequence errs with probability ``share``,
+    a skip or a double point (each half the time, where both are possible) at a ball
+    drawn uniformly; the others keep ``tg.puppet_hand``. Drawn from the run's ``key``
+    at ``iteration``."""
+    k = jax.random.fold_in(jax.random.fold_in(key, TRAINING_STREAM), iteration)
+    k_err, k_kind, k_at = jax.random.split(k, 3)
+    b = columns.shape[0]
+    n = layouts.numerosity(columns)
+    errs = jax.random.uniform(k_err, (b,)) < share
+    kind = jnp.where(n <= 1, 2, jnp.where(n >= MAX_WORD, 1,
+                                          1 + jax.random.bernoulli(k_kind, 0.5, (b,))))
+    at = 1 + jnp.floor(jax.random.uniform(k_at, (b,)) * n).astype(jnp.int32)
+    is_puppet = jnp.any(tg.puppet_hand != BASE, axis=1)       # a puppet sequence shows it
+    error = jnp.where(errs & is_puppet, kind, 0)
+    return jnp.where((error > 0)[:, None], puppet_hands(columns, error, jnp.minimum(at, n)),
+                     tg.puppet_hand)
+
+
 def enumerate_errors(n: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every possible (layout, error, ball) for layouts of numerosities ``n`` [L]: the
     correct puppet once per layout, then each error at each ball it can happen at.

@@ -272,3 +272,44 @@ def test_beyond_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     search = analysis.Run(tmp_path, tiny(study=3), [0], {}, {})
     with pytest.raises(JcountError, match="length search: it keeps no final networks"):
         beyond.check_run(search)
+
+
+def test_training_hands_err_only_in_puppet_sequences():
+    """Share 0: the correct puppet; share 1: every puppet sequence's hands are those of
+    a possible skip or double point (and change); other skills' are untouched."""
+    data = layouts.dataset(jax.random.key(5), 1)
+    lay = layouts.Layouts(data.columns[0], data.keys[0])
+    seqs = learning.sequences(learning.Batch(lay, jnp.arange(6, dtype=jnp.int32)))
+    cols = lay.columns[seqs.layout]
+    tg = seqs.targets
+    key = jax.random.key(0)
+    np.testing.assert_array_equal(puppet.training_hands(key, 0.0, 3, cols, tg),
+                                  tg.puppet_hand)
+    hands = np.asarray(puppet.training_hands(key, 1.0, 3, cols, tg))
+    skill = np.repeat(np.arange(6), 10)
+    np.testing.assert_array_equal(hands[skill != 5], np.asarray(tg.puppet_hand)[skill != 5])
+    n = np.asarray(layouts.numerosity(cols))
+    for i in np.nonzero(skill == 5)[0]:
+        options = [np.asarray(puppet.puppet_hands(cols[i:i + 1], jnp.asarray([e]),
+                                                  jnp.asarray([k])))[0]
+                   for e in (1, 2) for k in range(1, n[i] + 1) if puppet.valid(n[i], e, k)]
+        assert any(np.array_equal(hands[i], o) for o in options), i
+    other = np.asarray(puppet.training_hands(key, 1.0, 4, cols, tg))
+    assert not np.array_equal(other, hands)                     # drawn per iteration
+
+
+def test_puppet_errors_config():
+    import dataclasses
+
+    from jcount import studies
+    cfg = studies.study_config(2, "paper")
+    assert "puppet_errors" not in cfg.to_dict()["main"]
+    trained = studies.study_config(str(Path(__file__).resolve().parents[1] /
+                                       "jcount/studies/study2_puppet_incorrect.toml"))
+    assert trained.main.puppet_errors == 0.5
+    assert trained.pretraining_key() == cfg.pretraining_key()   # the same pre-training
+    with pytest.raises(JcountError, match=r"main \(main\).puppet_errors: is a probability"):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, puppet_errors=1.5))
+    one = studies.study_config(1, "paper")
+    with pytest.raises(JcountError, match="trains no puppet sequences"):
+        dataclasses.replace(one, main=dataclasses.replace(one.main, puppet_errors=0.5))
