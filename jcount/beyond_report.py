@@ -126,8 +126,52 @@ def statistics(r: dict) -> dict:
             "hidden4": hidden4_statistics(r)}
 
 
+def findings(st: dict) -> list[tuple[str, bool, str]]:
+    """(statement, holds, numbers): what a researcher would ask of these analyses first,
+    stated before any was run (design.md "Beyond the paper")."""
+    pu, pt, h4 = st["puppet"], st["anatomy"]["pointing"], st["hidden4"]
+    sig = lambda d: _finite(d["p"]) and d["p"] < 0.05
+    lower = all(sig(pu[e]["right_vs_correct"]) and pu[e]["right"]["mean"]
+                < pu[e]["right_correct_puppet"]["mean"] for e in ("skip", "double"))
+    # (a paired test's p is finite only where both means are)
+    follows = all(_finite(pu[e]["follows"]["mean"]) and _finite(pu[e]["final"]["mean"])
+                  and pu[e]["follows"]["mean"] > pu[e]["final"]["mean"]
+                  for e in ("skip", "double"))
+    predicts = (sig(pt["wrong_after_vs_without"]) and pt["wrong_after_pointing_error"]["mean"]
+                > pt["wrong_without_pointing_error"]["mean"])   # (both finite when sig)
+    line = all(_finite(h4["rho"][s]["mean"]) and h4["rho"][s]["mean"] > 0.9
+               for s in COUNTING)
+    same = not sig(h4["rho_pointing_vs_no_pointing"])
+    nums = lambda e: (f"{e}: number {_ci(pu[e]['right'])} vs correct puppet "
+                      f"{_ci(pu[e]['right_correct_puppet'])}, {_p(pu[e]['right_vs_correct'])}")
+    return [
+        ("an erring puppet lowers number accuracy (skip and double point, p < 0.05)", lower,
+         "; ".join(nums(e) for e in ("skip", "double"))),
+        ("the count follows the puppet's error (final answers on its points more often "
+         "than on n)", follows,
+         "; ".join(f"{e}: on its points {_ci(pu[e]['follows'])}, n {_ci(pu[e]['final'])}"
+                   for e in ("skip", "double"))),
+        ("a pointing error predicts a wrong count (p < 0.05)", predicts,
+         f"wrong after one {_ci(pt['wrong_after_pointing_error'])}, without "
+         f"{_ci(pt['wrong_without_pointing_error'])}, {_p(pt['wrong_after_vs_without'])}"),
+        ("Hidden 4 orders the words along one component (mean rho > 0.9, every counting "
+         "skill)", line, ", ".join(f"{LABEL[s]} {_num(h4['rho'][s]['mean'])}" for s in COUNTING)),
+        ("that order is the same with and without pointing (rho, n.s.)", same,
+         _p(h4["rho_pointing_vs_no_pointing"])),
+    ]
+
+
+def _finite(x) -> bool:
+    """A number, and finite (statistics read back from JSON hold None for NaN)."""
+    return x is not None and bool(np.isfinite(x))
+
+
+def _num(x, digits: int = 3) -> str:
+    return f"{x:.{digits}f}" if _finite(x) else "n/a"
+
+
 def _pct(x) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.1f} %"
+    return f"{100 * x:.1f} %" if _finite(x) else "n/a"
 
 
 def _ci(d: dict) -> str:
@@ -135,7 +179,7 @@ def _ci(d: dict) -> str:
 
 
 def _p(d: dict) -> str:
-    if not np.isfinite(d["p"]):
+    if not _finite(d["p"]):
         return "n/a"
     return f"t({d['df']}) = {d['t']:.2f}, " + ("p < 0.001" if d["p"] < 0.001
                                                else f"p = {d['p']:.3f}")
@@ -154,7 +198,10 @@ def report_text(meta: dict, st: dict, figs: list[str]) -> str:
              f"main training, with no more training. This report: `{meta['command']}` "
              f"(docs/design.md, \"Beyond the paper\"). Means over seeds with 95 % CIs; "
              f"paired t-tests over seeds.", "",
-             "## The puppet-incorrect condition", "",
+             "## Findings", ""]
+    lines += _table(["question", "here", "numbers"],
+                    [[q, "yes" if ok else "**no**", nums] for q, ok, nums in findings(st)])
+    lines += ["", "## The puppet-incorrect condition", "",
              "Alibali & DiRusso's condition 6, which the paper left out: the puppet skips a "
              "ball, or points at one ball twice (every ball of every test layout in turn; "
              "a skip needs two balls, a double point at most nine). The network's words "
@@ -226,12 +273,12 @@ def report_text(meta: dict, st: dict, figs: list[str]) -> str:
     lines += [f"Explained variance of components 1-3: "
               + ", ".join(_ci(e) for e in h4["explained"]) + ".", ""]
     lines += _table(["skill", "rho (word, component 1)", "seeds with rho > 0.9"],
-                    [[LABEL[s], f"{d['mean']:.3f} ± {d['ci']:.3f}", _pct(d["above_0_9"])]
+                    [[LABEL[s], f"{_num(d['mean'])} ± {_num(d['ci'])}", _pct(d["above_0_9"])]
                      for s, d in h4["rho"].items()])
     lines += ["", f"Pointing vs no pointing, rho: {_p(h4['rho_pointing_vs_no_pointing'])}.",
               ""]
     lines += _table(["skills", "apart (word steps)"],
-                    [[k.replace("-", " vs "), f"{d['mean']:.2f} ± {d['ci']:.2f}"]
+                    [[k.replace("-", " vs "), f"{_num(d['mean'], 2)} ± {_num(d['ci'], 2)}"]
                      for k, d in h4["apart"].items()])
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     return "\n".join(lines) + "\n"

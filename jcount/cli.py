@@ -108,6 +108,12 @@ def _cmd_beyond(args: argparse.Namespace) -> None:
     print(f"wrote {path.parent}/beyond.npz, beyond.json, report.md and figures/")
 
 
+def _cmd_robustness(args: argparse.Namespace) -> None:
+    from jcount import robustness
+    path = robustness.write_robustness(args.run_dirs, args.out)
+    print(f"wrote {path} and {path.parent / 'robustness.json'}")
+
+
 def _cmd_sweep(args: argparse.Namespace) -> None:
     from jcount import sweep
     summary = sweep.run_sweep(args.file, args.out, resume=args.resume,
@@ -207,6 +213,13 @@ def make_parser() -> argparse.ArgumentParser:
                      help="output folder [results/beyond/<run folder's name>]")
     bey.add_argument("--quiet", action="store_true", help="no progress bar")
     bey.set_defaults(run=_cmd_beyond)
+
+    rob = sub.add_parser("robustness", help="which findings of a study hold in every run "
+                                            "of it (other seeds, another rendering)")
+    rob.add_argument("run_dirs", nargs="+", help="two or more folders of one study's runs")
+    rob.add_argument("--out", required=True, help="output folder (e.g. "
+                                                  "results/robustness/study2)")
+    rob.set_defaults(run=_cmd_robustness)
 
     sw = sub.add_parser("sweep", help="a hyperparameter grid (sweeps/*.toml): every point "
                                       "and seed, points sharing shapes as one program")

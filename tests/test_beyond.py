@@ -313,3 +313,25 @@ def test_puppet_errors_config():
     one = studies.study_config(1, "paper")
     with pytest.raises(JcountError, match="trains no puppet sequences"):
         dataclasses.replace(one, main=dataclasses.replace(one.main, puppet_errors=0.5))
+
+
+def test_robustness_sets_runs_side_by_side(tiny_run, tmp_path, monkeypatch):
+    """Two copies of one run: every finding the same in both; their beyond analyses
+    found where ``jcount beyond`` puts them by default."""
+    import shutil
+
+    from jcount import robustness
+    monkeypatch.chdir(tmp_path)
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_run, copy)
+    assert cli.main(["beyond", str(copy), "--quiet"]) == 0
+    assert (tmp_path / "results/beyond/copy/beyond.json").exists()
+    cmp = robustness.compare([tiny_run, copy])
+    assert [m["beyond"] is None for m in cmp["runs"]] == [True, False]
+    assert cmp["beyond"] is None                           # only one run has them
+    for q, oks, nums in cmp["paper"]:
+        assert oks[0] == oks[1] and nums[0] == nums[1], q
+    assert cli.main(["robustness", str(tiny_run), str(copy), "--out", "rob"]) == 0
+    assert "| in every run |" in (tmp_path / "rob/report.md").read_text()
+    with pytest.raises(JcountError, match="give two or more"):
+        robustness.compare([tiny_run])
