@@ -213,6 +213,23 @@ def rerun_command(run: Run, n_seeds: int) -> str:
             + (f" --first-seed {first}" if first else "") + f" --scale {run.config.scale}")
 
 
+def _beyond_links(run: Run) -> list[str]:
+    """Links to the analyses beyond the paper of this run's networks (Study 3's: of its
+    chosen length, ``study3_chosen``) and to its robustness report, where they are
+    beside it (``results/beyond/``, ``results/robustness/``)."""
+    base = run.path.parent
+    names = [run.path.name] + (["study3_chosen"] if run.config.main.lengths else [])
+    links = [f"- [{base.name}/beyond/{n}](../beyond/{n}/report.md): the puppet-incorrect "
+             f"condition, the anatomy of errors, Hidden 4 (`jcount beyond`)"
+             for n in names if (base / "beyond" / n / "report.md").exists()]
+    rob = base / "robustness" / f"study{run.config.study}" / "report.md"
+    if rob.exists() and run.path.name == f"study{run.config.study}":
+        links.append(f"- [{base.name}/robustness/study{run.config.study}](../robustness/"
+                     f"study{run.config.study}/report.md): which findings hold with "
+                     f"other seeds and another rendering (`jcount robustness`)")
+    return ["", "## Beyond the paper", ""] + links if links else []
+
+
 def report_text(run: Run, st: dict, figs: list[str]) -> str:
     cfg = run.config
     study = cfg.study
@@ -279,6 +296,7 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
         if x != L:
             lines += ["", f"## At L = {x}", ""] + _section(run, study, st["by_length"][str(x)],
                                                            paper)
+    lines += _beyond_links(run)
     lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     lines += ["", "Children: Alibali & DiRusso (1999), n = 20, small sets; their SDs are not "
                   "published, so we take SD = sqrt(p (1 - p) / 2) (2 trials per child; "

@@ -110,3 +110,25 @@ def test_sweep_errors_before_compiling(tmp_path, capsys):
     assert cli.main(["sweep", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
     assert "does not exist" in capsys.readouterr().err
     assert sorted(os.listdir(tmp_path)) == ["bad.toml"]
+
+
+def test_first_seed_sets_the_seeds_and_the_rerun_command(tmp_path, monkeypatch):
+    """--first-seed K --seeds N runs seeds K..K+N-1; the study file and first seed are
+    what a report's rerun command names."""
+    from jcount import analysis, report, run, studies
+    seen = {}
+
+    def fake(cfg, seeds, out, **kw):
+        seen.update(seeds=list(seeds), source=kw["source"])
+        raise SystemExit(0)
+    monkeypatch.setattr(run, "run_study", fake)
+    with pytest.raises(SystemExit):
+        cli.main(["study", "jcount/studies/study2_bright.toml", "--seeds", "2",
+                  "--first-seed", "30", "--out", str(tmp_path / "x"), "--quiet"])
+    assert seen == {"seeds": [30, 31], "source": "jcount/studies/study2_bright.toml"}
+    r = analysis.Run(tmp_path, studies.study_config(2), [30, 31], {},
+                     {"seed_list": [30, 31], "source": "jcount/studies/study2_bright.toml"})
+    assert report.rerun_command(r, 2) == ("jcount study jcount/studies/study2_bright.toml "
+                                          "--seeds 2 --first-seed 30 --scale paper")
+    r = analysis.Run(tmp_path, studies.study_config(2), [0], {}, {"seed_list": [0]})
+    assert report.rerun_command(r, 1) == "jcount study 2 --seeds 1 --scale paper"
