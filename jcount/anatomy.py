@@ -4,12 +4,15 @@ sequence's words did, and what its own pointing did at the same steps. Host nump
 
 Words s_0..s_14 (s_-1 = 0) against the count min(t + 1, n); a wrong sequence is, by the
 first that applies:
+- "went_on": 1, 2, .., m in order and held, m > n (past the last ball);
+- "after_count": its first n words are the count, 1..n, but it does not hold "n" after
+  (it says a word more and comes back, or goes back to an earlier one): the count was
+  right, the answer not held;
 - "other": it says "zero" during a count, or a word lower than the one before;
 - "skipped_word": a word follows the one before by two or more (one is left out; a
   count that starts at two skips "one");
 - "repeated_word": it holds a word and then counts on (one word said twice);
-- "stopped_early": 1, 2, .., m in order and held, m < n;
-- "went_on": 1, 2, .., m in order and held, m > n (past the last ball).
+- "stopped_early": 1, 2, .., m in order and held, m < n.
 
 Pointing p_t (the posture nearest the gesture output) as the ball it points at: b_t = j
 at ball c_j, 0 at base (no pointing), -1 at a column without a ball. Its next point is
@@ -28,7 +31,8 @@ import numpy as np
 from jcount.scene.postures import BASE
 from jcount.skills import N_STEPS
 
-WORD_ERRORS = ("other", "skipped_word", "repeated_word", "stopped_early", "went_on")
+WORD_ERRORS = ("skipped_word", "repeated_word", "stopped_early", "went_on", "after_count",
+               "other")
 POINT_ERRORS = ("off_ball", "stopped_early", "pointed_past", "skipped_ball",
                 "pointed_twice")
 NONE = -1
@@ -51,8 +55,15 @@ def word_errors(said: np.ndarray, n: np.ndarray) -> np.ndarray:
     later = np.concatenate([rises_later[:, 1:], np.zeros_like(rises_later[:, :1])], axis=1)
     repeated = np.any((d == 0) & later, axis=1)
     last = said[:, -1]
-    code = np.select([right, other, skipped, repeated, last < n, last > n],
-                     [NONE, 0, 1, 2, 3, 4], NONE)
+    target = count_targets(n)
+    counted = np.all((said == target) | (np.arange(said.shape[1])[None, :] >= n[:, None]),
+                     axis=1)                                    # words t < n right
+    in_order = ~(other | skipped | repeated)
+    code = np.select([right, in_order & (last > n), counted, other, skipped, repeated,
+                      last < n],
+                     [NONE] + [WORD_ERRORS.index(k) for k in (
+                         "went_on", "after_count", "other", "skipped_word",
+                         "repeated_word", "stopped_early")], WORD_ERRORS.index("other"))
     return code.astype(np.int32)
 
 

@@ -65,6 +65,7 @@ def puppet_statistics(r: dict) -> dict:
         kinds = r["puppet_word_errors"][:, e].sum(axis=0)
         row["wrong_by_kind"] = dict(zip(anatomy.WORD_ERRORS,
                                         (kinds / max(kinds.sum(), 1)).tolist()))
+        row["wrong"] = float(kinds.sum() / max(n[:, e].sum(), 1))
         row["sequences_per_seed"] = int(n[0, e].sum())
         out[name] = row
     return out
@@ -225,15 +226,20 @@ def report_text(meta: dict, st: dict, figs: list[str]) -> str:
                     [[name] + [_pct(pu[name]["final_minus_n"][o]) for o in offs]
                      for name in puppet.ERRORS])
     lines += ["", "## The anatomy of counting errors", "",
-              "Each wrong counting sequence by what its words did (`jcount/anatomy.py`): "
-              "a skipped word (a word follows the one before by two or more), a repeated "
-              "word (held, then counting on), stopped early or went on past the last ball "
-              "(words in order, held at the wrong one), other (a zero or a word going "
-              "down). Shares of the wrong sequences, all seeds pooled.", ""]
+              "Each wrong counting sequence by what its words did (`jcount/anatomy.py`), by the "
+              "first that applies: went on past the last ball (the words in order, held at "
+              "a word past n), after the count (the first n words the count, but n not "
+              "held after it: a word more and back, or back to an earlier one), other (a "
+              "zero, or a word going down, during the count), a skipped word (a word "
+              "follows the one before by two or more), a repeated word (held, then "
+              "counting on), stopped early (in order, held before n). Shares of the wrong "
+              "sequences, all seeds pooled. The child literature's categories are the "
+              "first four and the last; the network also says words after its count, "
+              "where a child falls silent, hence after the count.", ""]
     rows = [[LABEL[s], _pct(an[s]["wrong"])] + [_pct(an[s]["by_kind"][k])
                                                 for k in anatomy.WORD_ERRORS]
             for s in COUNTING]
-    rows += [[f"puppet-incorrect: {e}", ""] + [_pct(pu[e]["wrong_by_kind"][k])
+    rows += [[f"puppet-incorrect: {e}", _pct(pu[e]["wrong"])] + [_pct(pu[e]["wrong_by_kind"][k])
                                                for k in anatomy.WORD_ERRORS]
              for e in puppet.ERRORS[1:]]
     lines += _table(["condition", "wrong"] + [k.replace("_", " ")

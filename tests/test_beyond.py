@@ -73,6 +73,9 @@ WORDS = {   # said, n: the error
     "repeated_word ": ([1, 1, 2, 3, 4] + [4] * 10, 3),          # and past the last ball
     "other": ([1, 2, 1, 2, 3] + [3] * 10, 3),                   # goes down
     "other ": ([0, 1, 2, 3] + [3] * 11, 3),                     # "zero" in a count
+    "after_count": ([1, 2, 3, 3, 2] + [2] * 10, 3),             # counted, then back
+    "after_count ": ([1, 2, 3, 4, 3] + [3] * 10, 3),            # a word more, then back
+    "went_on ": ([1, 2, 3, 4, 5] + [5] * 10, 3),
 }
 
 
@@ -82,7 +85,8 @@ def test_word_errors_of_hand_made_sequences():
     got = anatomy.word_errors(said, n)
     want = [-1 if k == "right" else anatomy.WORD_ERRORS.index(k.strip()) for k in WORDS]
     assert got.tolist() == want
-    assert anatomy.first_word_error(said, n).tolist() == [-1, 2, 3, 1, 0, 2, 1, 2, 0]
+    assert anatomy.first_word_error(said, n).tolist() == [-1, 2, 3, 1, 0, 2, 1, 2, 0,
+                                                          4, 3, 3]
 
 
 POINTS = [   # pointed postures (balls at columns 1, 3, 4, 8), each step's error
@@ -120,8 +124,10 @@ def test_errors_of_one_seed_cross_and_lag():
     pointed = np.array([[1, 4, 8] + [B] * 12, [1, 3, 4, 8] + [B] * 11])
     columns = np.repeat(COLUMNS, 2, axis=0)
     r = beyond.errors_of(np.stack([said] * 3), pointed, columns, np.array([4, 4]))
-    assert r["word_errors"][0].tolist() == [0, 0, 0, 1, 0]
-    cross = np.zeros((6, 6), int)
+    want = np.zeros(len(anatomy.WORD_ERRORS), int)
+    want[anatomy.WORD_ERRORS.index("stopped_early")] = 1
+    np.testing.assert_array_equal(r["word_errors"][0], want)
+    cross = np.zeros((1 + len(anatomy.POINT_ERRORS), 1 + len(anatomy.WORD_ERRORS)), int)
     cross[1 + anatomy.POINT_ERRORS.index("skipped_ball"),
           1 + anatomy.WORD_ERRORS.index("stopped_early")] = 1
     cross[0, 0] = 1
