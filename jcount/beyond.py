@@ -144,7 +144,8 @@ def hidden4_of(h, n) -> dict[str, np.ndarray]:
     word is a new one, t < n: word t + 1), and each skill's mean at each word in them
     (recitation: t < 10). Returns the means' projections [skills, 10, 3], the explained
     variance ratios [3], Spearman's rho between word and the first component per skill
-    (the component's sign: rho > 0 over the three counting skills), and the distance
+    (the component's sign: rho > 0 over the three counting skills), Spearman's rho
+    between word and the distance from the state at "one" per skill, and the distance
     between two skills' means at the same word in units of one word's step."""
     from scipy import stats
     t = np.arange(h.shape[2])
@@ -164,12 +165,16 @@ def hidden4_of(h, n) -> dict[str, np.ndarray]:
     if pooled_rho < 0:
         proj[..., 0] *= -1
     rho = np.array([stats.spearmanr(words, proj[i, :, 0])[0] for i in range(len(steps))])
+    # the word against the distance from "one" (all of Hidden 4): an order that survives
+    # a bent line (the means lie on an arc over components 1-2)
+    far = np.linalg.norm(means - means[:, :1], axis=-1)                    # [skills, 10]
+    rho_far = np.array([stats.spearmanr(words, far[i])[0] for i in range(len(steps))])
     step = np.linalg.norm(np.diff(means, axis=1), axis=-1).mean(axis=1)    # [skills]
     pairs = [(a, b) for a in range(len(steps)) for b in range(a + 1, len(steps))]
     apart = np.array([np.linalg.norm(means[a] - means[b], axis=-1).mean() /
                       (0.5 * (step[a] + step[b])) for a, b in pairs])
     return {"h4_means": proj, "h4_explained": explained, "h4_rho": rho,
-            "h4_apart": apart}
+            "h4_rho_far": rho_far, "h4_apart": apart}
 
 
 def analyse(run: analysis.Run, rerun: str, progress: bool = True) -> dict[str, np.ndarray]:

@@ -117,6 +117,9 @@ def hidden4_statistics(r: dict) -> dict:
         "explained": [_mci(r["h4_explained"][:, c]) for c in range(beyond.N_COMPONENTS)],
         "rho": {s: dict(_mci(rho[:, i]), above_0_9=float(np.mean(rho[:, i] > 0.9)))
                 for i, s in enumerate(names)},
+        "rho_far": {s: dict(_mci(r["h4_rho_far"][:, i]),
+                            above_0_9=float(np.mean(r["h4_rho_far"][:, i] > 0.9)))
+                    for i, s in enumerate(names)},
         "rho_pointing_vs_no_pointing": _paired(rho[:, 0], rho[:, 1]),
         "apart": {f"{a}-{b}": _mci(r["h4_apart"][:, k]) for k, (a, b) in enumerate(pairs)},
     }
@@ -278,9 +281,16 @@ def report_text(meta: dict, st: dict, figs: list[str]) -> str:
               "word, in units of one word's step.", ""]
     lines += [f"Explained variance of components 1-3: "
               + ", ".join(_ci(e) for e in h4["explained"]) + ".", ""]
-    lines += _table(["skill", "rho (word, component 1)", "seeds with rho > 0.9"],
-                    [[LABEL[s], f"{_num(d['mean'])} ± {_num(d['ci'])}", _pct(d["above_0_9"])]
-                     for s, d in h4["rho"].items()])
+    far = h4["rho_far"]
+    lines += _table(["skill", "rho (word, component 1)", "seeds with rho > 0.9",
+                     "rho (word, distance from one)", "seeds with rho > 0.9"],
+                    [[LABEL[s], f"{_num(d['mean'])} ± {_num(d['ci'])}", _pct(d["above_0_9"]),
+                      f"{_num(far[s]['mean'])} ± {_num(far[s]['ci'])}",
+                      _pct(far[s]["above_0_9"])] for s, d in h4["rho"].items()])
+    lines += ["", "The means lie on an arc over components 1-2 (the figure), and rho on "
+              "component 1 alone misses an order along a bent line; the distance from the "
+              "state at \"one\" (in all of Hidden 4) keeps it. We added that measure after "
+              "seeing the arc in Study 2; the question above keeps the one stated first."]
     lines += ["", f"Pointing vs no pointing, rho: {_p(h4['rho_pointing_vs_no_pointing'])}.",
               ""]
     lines += _table(["skills", "apart (word steps)"],

@@ -160,6 +160,7 @@ def test_hidden4_finds_a_made_up_number_line():
                   for k in (0, 1, 1, 0)])
     r = beyond.hidden4_of(h, n)
     np.testing.assert_allclose(r["h4_rho"], 1.0)
+    np.testing.assert_allclose(r["h4_rho_far"], 1.0)
     assert r["h4_explained"][0] > 0.9
     # skills 1 and 2 share the offset: apart 0; skills 0 and 1 differ by |off| / |v|
     assert r["h4_apart"][3] < 0.02
