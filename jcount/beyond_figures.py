@@ -57,7 +57,7 @@ def anatomy_figure(r: dict, axes) -> None:
         bottom += shares[:, k]
     ax.set(ylabel="share of wrong sequences", title="What the words did")
     ax.tick_params(axis="x", labelsize=7)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.15))
     ax = axes[1]
     cross = r["cross"].sum(0).astype(float)
     share = cross / np.maximum(cross.sum(1, keepdims=True), 1)
@@ -72,13 +72,12 @@ def anatomy_figure(r: dict, axes) -> None:
         if c:
             ax.text(j, i, int(c), ha="center", va="center", fontsize=6,
                     color="white" if share[i, j] > 0.5 else "black")
-    ax.set(title="Pointing by words (with pointing)", xlabel="words",
-           ylabel="first pointing error")
+    ax.set(title="First pointing error by words (with pointing)", xlabel="words")
     ax = axes[2]
     lags = r["lags"].sum(0)
     ax.bar(beyond.LAGS, lags / max(lags.sum(), 1), color="tab:blue")
     ax.set(xlabel="first wrong word - first pointing error (steps)",
-           ylabel="share of sequences", title="When the words go wrong", xlim=(-8, 8))
+           ylabel="share of sequences", title="When the words go wrong", xlim=(-3, 14.5))
 
 
 def hidden4_figure(r: dict, axes, seed: int = 0) -> None:
@@ -110,7 +109,7 @@ def figures(r: dict, st: dict, out: Path) -> list[str]:
     fig, ax = plt.subplots(figsize=(6.5, 4))
     puppet_figure(r, ax)
     _save(fig, out / "puppet_incorrect.png")
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), layout="constrained")
     anatomy_figure(r, axes)
     _save(fig, out / "error_anatomy.png")
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
