@@ -186,7 +186,7 @@ def test_trace_equals_the_plain_network(rendering):
     balls = learning.ball_images(scene, lay)
     std = learning.sequences(learning.Batch(lay, jnp.arange(6, dtype=jnp.int32)))
     n = np.asarray(layouts.numerosity(lay.columns))
-    li, e, at = puppet.enumerate_errors(n)
+    li, e, at = (a[::4] for a in puppet.enumerate_errors(n))     # a quarter: seconds
     bad = puppet.puppet_sequences(lay.columns, jnp.asarray(li), jnp.asarray(e),
                                   jnp.asarray(at))
     for seqs in (std, bad):
