@@ -38,16 +38,18 @@ def check_run(run: analysis.Run) -> None:
             f"{run.config.scale} --seeds {len(run.seeds)}")
 
 
-def final_networks(run: analysis.Run, rerun: str):
-    """The run's final networks from the cache, checked to be the run's: evaluated on the
-    main training's standard test set they give its last recorded accuracies."""
-    cfg, seeds = run.config, run.seeds
+def final_networks(run: analysis.Run, rerun: str, seeds=None):
+    """The run's final networks (of ``seeds``, default all) from the cache, checked to
+    be the run's: evaluated on the main training's standard test set they give its last
+    recorded accuracies."""
+    cfg = run.config
+    seeds = run.seeds if seeds is None else [int(s) for s in seeds]
     params = cache.load_final(cfg, seeds, rerun=rerun)
     scene = render.scene_of(cfg)
     test = main_test_set(cfg, seeds)
     acc = programs.make_evaluate(cfg)(params, scene, test, programs.render_tests()(
         scene, test), jnp.ones(len(seeds), bool), programs.config_knobs(cfg, len(seeds)))
-    recorded = run.main["accuracy"][:, -1, 0]
+    recorded = run.main["accuracy"][[run.seeds.index(s) for s in seeds], -1, 0]
     if not np.array_equal(np.asarray(acc), recorded):
         raise JcountError(
             f"the cached final networks of {run.path} do not give its recorded "

@@ -108,6 +108,18 @@ def _cmd_beyond(args: argparse.Namespace) -> None:
     print(f"wrote {path.parent}/beyond.npz, beyond.json, report.md and figures/")
 
 
+def _cmd_show(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from jcount import show
+    out = args.out or (Path("results") / "show" / Path(args.run_dir).resolve().name /
+                       f"{args.skill}-seed{args.seed if args.seed is not None else 'first'}"
+                       f"-{'layout' if args.layout else f'n{args.numerosity or 5}'}")
+    paths = show.write(args.run_dir, out, seed=args.seed, skill=args.skill,
+                       layout=args.layout, n=args.numerosity, point=args.point)
+    print("wrote " + ", ".join(map(str, paths)))
+
+
 def _cmd_robustness(args: argparse.Namespace) -> None:
     from jcount import robustness
     path = robustness.write_robustness(args.run_dirs, args.out)
@@ -213,6 +225,28 @@ def make_parser() -> argparse.ArgumentParser:
                      help="output folder [results/beyond/<run folder's name>]")
     bey.add_argument("--quiet", action="store_true", help="no progress bar")
     bey.set_defaults(run=_cmd_beyond)
+
+    sh = sub.add_parser("show", help="watch a run's network count: the 15 camera frames "
+                                     "with its hand, words and pointing (PNG sheet, GIF)")
+    sh.add_argument("run_dir", help="a folder a study wrote (its final networks are in "
+                                    "the cache)")
+    sh.add_argument("--seed", type=_nonneg_int, default=None,
+                    help="which of the run's seeds [its first]")
+    sh.add_argument("--skill", default="count_point",
+                    help="a skill's name or number (1..6) [%(default)s]")
+    sh.add_argument("--layout", default=None,
+                    help='the balls, "COL[:ROW],..." (columns 0..10, rows 0..4, row 2 if '
+                         'left out); else a test layout of --numerosity balls')
+    sh.add_argument("--numerosity", type=_positive_int, default=None,
+                    help="the first layout of this many balls in the seed's standard test "
+                         "set [5]")
+    sh.add_argument("--point", type=_nonneg_int, default=None,
+                    help="the evaluation point (iteration) whose network to show; only "
+                         "the final one is kept [final]")
+    sh.add_argument("--out", default=None,
+                    help="FILE.png (contact sheet), FILE.gif (animation), or FILE for both "
+                         "[results/show/<run>/<skill>-seed<N>-n<k>]")
+    sh.set_defaults(run=_cmd_show)
 
     rob = sub.add_parser("robustness", help="which findings of a study hold in every run "
                                             "of it (other seeds, another rendering)")

@@ -41,3 +41,18 @@ if have:
 # %%
 if have:
     report.show_figures(run, st)
+
+# %% [markdown]
+# ## Watch it count
+# One right and one wrong count per condition, seed 0 (`jcount show`; the frames need
+# the run's final networks, which its run keeps in the cache: a fresh clone has none,
+# and the cell says what to run).
+
+# %%
+if have:
+    from jcount import show
+    for skill in ("count_point", "count_nopoint", "puppet"):
+        for fig in show.right_and_wrong(run.path, skill, seed=0):
+            if fig is not None:
+                display(fig)
+                plt.close(fig)

@@ -342,3 +342,64 @@ def test_robustness_sets_runs_side_by_side(tiny_run, tmp_path, monkeypatch):
     assert "| in every run |" in (tmp_path / "rob/report.md").read_text()
     with pytest.raises(JcountError, match="give two or more"):
         robustness.compare([tiny_run])
+
+
+# ---- jcount show (issue 21)
+
+def test_show_episode_is_the_evaluations_own_loop(tiny_run):
+    """The episode's words and points are what the evaluation decides for the same seed,
+    skill and test layout (``encoders.decisions`` over the whole test batch); its frames
+    show the hands that loop drew: none at step 0, then the last step's point."""
+    from jcount import encoders, show
+    from jcount.evaluation import ALL_SKILLS
+    run_ = analysis.load_run(tiny_run)
+    cfg = run_.config
+    params = jax.tree.map(lambda a: a[0], cache.load_final(cfg, [0]))
+    scene = render.scene_of(cfg)
+    test = beyond.main_test_set(cfg, [0])
+    lay = layouts.Layouts(test.columns[0, 0], test.keys[0, 0])            # batch 0
+    seqs = learning.sequences(learning.Batch(lay, jnp.asarray(ALL_SKILLS)))
+    balls = learning.ball_images(scene, lay)
+    decide = jax.jit(lambda p, b: encoders.decisions(p, cfg.network, scene, b, seqs))
+    said, pointed = (np.asarray(a) for a in decide(params, balls))
+    for skill, n in (("count_point", 3), ("puppet", 5)):
+        ep = show.episode(run_, 0, skill, n=n)
+        row = skill_id(skill) * 10 + n - 1
+        np.testing.assert_array_equal(ep.said, said[row])
+        np.testing.assert_array_equal(ep.pointed, pointed[row])
+        assert ep.own[0] == B
+        np.testing.assert_array_equal(ep.own[1:], ep.pointed[:-1])
+        np.testing.assert_array_equal(ep.puppet, np.asarray(seqs.targets.puppet_hand[row]))
+        frame = render.compose(scene, balls[n - 1], seqs.targets.visual[row], ep.own[4],
+                               ep.puppet[4])
+        np.testing.assert_allclose(ep.frames[4], frame)
+        wrong = (ep.said != ep.word) | ((ep.pointed != ep.posture) if skill != "puppet"
+                                        else False)
+        assert ep.first_wrong == (int(np.argmax(wrong)) if wrong.any() else -1)
+
+
+def test_show_layouts_and_bad_inputs(tiny_run, tmp_path, capsys):
+    from jcount import show
+    np.testing.assert_array_equal(show.parse_layout("1:0, 3, 10:4"),
+                                  [-1, 0, -1, 2, -1, -1, -1, -1, -1, -1, 4])
+    for text, message in (("1,1:3", "two balls in column 1"), ("0,1,2,3,4,5,6,7,8,9,10",
+                          "at most 10"), ("11", "outside columns"), ("a", "is not COL"),
+                          ("", "no balls")):
+        with pytest.raises(JcountError, match=message):
+            show.parse_layout(text)
+    run_ = analysis.load_run(tiny_run)
+    final = run_.config.main.iterations
+    for kw, message in ((dict(skill="counting"), "unknown skill 'counting'"),
+                        (dict(seed=7), "has no seed 7"),
+                        (dict(point=2), f"were not kept.*--point {final}"),
+                        (dict(layout="1,2", n=2), "not both")):
+        args = dict(seed=0, skill="count_point", layout=None, n=None, point=None) | kw
+        with pytest.raises(JcountError, match=message):
+            show.check_request(run_, args["seed"], args["skill"], args["layout"], args["n"],
+                               args["point"])
+    assert cli.main(["show", str(tiny_run), "--skill", "9"]) == 2
+    assert "unknown skill" in capsys.readouterr().err
+    # a layout of one's own, both files
+    paths = show.write(tiny_run, tmp_path / "ep", seed=0, skill="count_nopoint",
+                       layout="2:1,5")
+    assert [p.suffix for p in paths] == [".png", ".gif"] and all(p.stat().st_size for p in paths)
