@@ -28,6 +28,14 @@ LAGS = np.arange(-14, 15)                        # first word error - first poin
 OFFSETS = np.arange(-3, 4)                       # final word - n, clipped
 
 
+def rate(num, den):
+    """Per seed, the mean over the numerosities that have sequences of num / den
+    ([..., 10] each)."""
+    with np.errstate(all="ignore"):
+        r = num / den
+    return np.nanmean(np.where(den > 0, r, np.nan), axis=-1)
+
+
 def check_run(run: analysis.Run) -> None:
     """Before any compile: the run has one network per seed to analyse."""
     if run.config.main.lengths:

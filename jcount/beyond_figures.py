@@ -26,14 +26,13 @@ def _save(fig, path: Path) -> None:
 def puppet_figure(r: dict, ax=None) -> None:
     """Number accuracy, final answers right and final answers on the puppet's points,
     per puppet (correct, skip, double)."""
-    from jcount.beyond_report import _rate
     plt = pyplot()
     ax = ax or plt.gca()
     whats = (("right", "number accuracy"), ("final", "final answer n"),
              ("follows", "final = puppet's points"))
     x = np.arange(len(puppet.ERRORS))
     for j, (what, label) in enumerate(whats):
-        vals = [_rate(r[f"puppet_{what}"][:, e], r["puppet_n"][:, e])
+        vals = [beyond.rate(r[f"puppet_{what}"][:, e], r["puppet_n"][:, e])
                 for e in range(len(puppet.ERRORS))]
         ms, hs = zip(*(analysis.mean_ci(v[np.isfinite(v)]) for v in vals))
         ax.bar(x + (j - 1) * 0.27, ms, 0.27, yerr=hs, capsize=3, label=label)

@@ -17,13 +17,6 @@ LABEL = {"count_point": "counting with pointing", "count_nopoint": "counting wit
 NUMEROSITIES = np.arange(1, 11)
 
 
-def _rate(num, den):
-    """Per seed, the mean over the numerosities that have sequences of num / den."""
-    with np.errstate(all="ignore"):
-        r = num / den
-    return np.nanmean(np.where(den > 0, r, np.nan), axis=-1)
-
-
 def _mci(x) -> dict:
     x = np.asarray(x, np.float64)
     x = x[np.isfinite(x)]
@@ -52,10 +45,10 @@ def puppet_statistics(r: dict) -> dict:
         on = n[:, e] > 0                                        # [S, 10]
         row = {}
         for what in ("right", "final", "follows"):
-            mine = _rate(r[f"puppet_{what}"][:, e], n[:, e])
+            mine = beyond.rate(r[f"puppet_{what}"][:, e], n[:, e])
             row[what] = _mci(mine)
             if e:
-                base = _rate(np.where(on, r[f"puppet_{what}"][:, 0], 0),
+                base = beyond.rate(np.where(on, r[f"puppet_{what}"][:, 0], 0),
                              np.where(on, n[:, 0], 0))
                 row[f"{what}_correct_puppet"] = _mci(base)
                 row[f"{what}_vs_correct"] = _paired(mine, base)
