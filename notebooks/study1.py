@@ -41,3 +41,18 @@ if have:
 # %%
 if have:
     report.show_figures(run, st)
+
+# %% [markdown]
+# ## Watch it count
+# One right and one wrong count per condition, seed 0 (`jcount show`). The frames need
+# the run's final networks in the cache, which a study keeps since issue 20; this run
+# is older, so the cell says what to run to make them.
+
+# %%
+if have:
+    from jcount import show
+    for skill in ("count_point", "count_nopoint", "puppet"):
+        for fig in show.right_and_wrong(run.path, skill, seed=0):
+            if fig is not None:
+                display(fig)
+                plt.close(fig)

@@ -43,3 +43,25 @@ if have:
 # %%
 if have:
     report.show_figures(run, st)
+
+# %% [markdown]
+# ## Watch it count
+# One right and one wrong count per condition, seed 0, of Study 3 at its chosen length
+# (`results/study3_chosen`: a length search keeps no networks, so its L is run on its
+# own; `jcount show`). The frames need that run's final networks in the cache: a fresh
+# clone has none, and the cell says what to run.
+
+# %%
+from pathlib import Path
+
+from jcount import show
+from jcount.plotting import pyplot
+
+chosen = next((p for p in (Path("../results/study3_chosen"), Path("results/study3_chosen"))
+               if (p / "metrics.npz").exists()), None)
+if chosen is not None:
+    for skill in ("count_point", "count_nopoint", "puppet"):
+        for fig in show.right_and_wrong(chosen, skill, seed=0):
+            if fig is not None:
+                display(fig)
+                pyplot().close(fig)
