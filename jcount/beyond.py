@@ -72,7 +72,8 @@ def main_test_set(cfg, seeds) -> Layouts:
 
 
 @functools.lru_cache(maxsize=8)
-def _trace_fn(net, hidden4: bool):
+def trace_program(net, hidden4: bool):
+    """The jitted ``trace.trace`` of a network (one compile per network and flag)."""
     def run(params, scene, balls, seqs):
         return trace(params, net, scene, balls, seqs, hidden4=hidden4)
     return jax.jit(run)
@@ -90,7 +91,8 @@ def seed_analysis(cfg, params, scene, test: Layouts) -> dict[str, np.ndarray]:
     # the standard skills 3-6
     ids = jnp.asarray([skill_id(s) for s in PCA_SKILLS], jnp.int32)
     seqs = learning.sequences(learning.Batch(flat, ids))
-    tr = jax.tree.map(np.asarray, _trace_fn(cfg.network, True)(params, scene, balls, seqs))
+    tr = jax.tree.map(np.asarray,
+                      trace_program(cfg.network, True)(params, scene, balls, seqs))
     k = len(flat.columns)
     per = lambda a: a.reshape(len(PCA_SKILLS), k, *a.shape[1:])
     said, pointed, h = per(tr.said), per(tr.pointed), per(tr.hidden4)
@@ -100,7 +102,7 @@ def seed_analysis(cfg, params, scene, test: Layouts) -> dict[str, np.ndarray]:
     layout, error, at = puppet.enumerate_errors(n)
     pseqs = puppet.puppet_sequences(flat.columns, jnp.asarray(layout), jnp.asarray(error),
                                     jnp.asarray(at))
-    pt = _trace_fn(cfg.network, False)(params, scene, balls, pseqs)
+    pt = trace_program(cfg.network, False)(params, scene, balls, pseqs)
     out.update(puppet_of(np.asarray(pt.said), n[layout], error))
     return out
 
