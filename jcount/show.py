@@ -237,6 +237,20 @@ def right_and_wrong(run_dir, skill: str, seed: int | None = None):
     return tuple(sheet(found[k], scene) if k in found else None for k in (True, False))
 
 
+def show_counts(run_dir, seed: int = 0,
+                skills=("count_point", "count_nopoint", "puppet")) -> None:
+    """For the notebooks: display one right and one wrong count of each of ``skills``
+    (``right_and_wrong``)."""
+    from IPython.display import display
+
+    from jcount.plotting import pyplot
+    for skill in skills:
+        for fig in right_and_wrong(run_dir, skill, seed=seed):
+            if fig is not None:
+                display(fig)
+                pyplot().close(fig)
+
+
 def write(run_dir, out: str | Path, seed: int | None = None, skill: str = "count_point",
           layout: str | None = None, n: int | None = None,
           point: int | None = None) -> list[Path]:

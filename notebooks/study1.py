@@ -51,8 +51,4 @@ if have:
 # %%
 if have:
     from jcount import show
-    for skill in ("count_point", "count_nopoint", "puppet"):
-        for fig in show.right_and_wrong(run.path, skill, seed=0):
-            if fig is not None:
-                display(fig)
-                plt.close(fig)
+    show.show_counts(run.path, seed=0)

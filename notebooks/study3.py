@@ -55,13 +55,8 @@ if have:
 from pathlib import Path
 
 from jcount import show
-from jcount.plotting import pyplot
 
 chosen = next((p for p in (Path("../results/study3_chosen"), Path("results/study3_chosen"))
                if (p / "metrics.npz").exists()), None)
 if chosen is not None:
-    for skill in ("count_point", "count_nopoint", "puppet"):
-        for fig in show.right_and_wrong(chosen, skill, seed=0):
-            if fig is not None:
-                display(fig)
-                pyplot().close(fig)
+    show.show_counts(chosen, seed=0)
