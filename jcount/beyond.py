@@ -36,6 +36,14 @@ def rate(num, den):
     return np.nanmean(np.where(den > 0, r, np.nan), axis=-1)
 
 
+def wrong_after(cross: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per seed, from the first-pointing-error by word-error table [S, 6, 6]: the share
+    of counts wrong after a pointing error, and without one."""
+    with np.errstate(all="ignore"):
+        wrong_if = lambda rows: cross[..., rows, 1:].sum((-1, -2)) / cross[..., rows, :].sum((-1, -2))
+        return wrong_if(slice(1, None)), wrong_if(slice(0, 1))
+
+
 def check_run(run: analysis.Run) -> None:
     """Before any compile: the run has one network per seed to analyse."""
     if run.config.main.lengths:

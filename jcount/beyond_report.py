@@ -10,7 +10,7 @@ import numpy as np
 
 from jcount import JcountError, anatomy, analysis, beyond, puppet
 from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
-from jcount.skills import COUNTING
+from jcount.skills import COUNTING, SKILLS
 
 LABEL = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
          "puppet": "counting with a pointing puppet", "recitation": "recitation"}
@@ -78,10 +78,7 @@ def anatomy_statistics(r: dict) -> dict:
     pooled = cross.sum(0)
     rows = ["none"] + list(anatomy.POINT_ERRORS)
     cols = ["right"] + list(anatomy.WORD_ERRORS)
-    with np.errstate(all="ignore"):
-        wrong_if = lambda c, rows_: c[..., rows_, 1:].sum((-1, -2)) / c[..., rows_, :].sum((-1, -2))
-        after_error = wrong_if(cross, slice(1, None))           # [S]
-        after_none = wrong_if(cross, slice(0, 1))
+    after_error, after_none = beyond.wrong_after(cross)       # [S] each
     lags = r["lags"].sum(0)
     both = max(lags.sum(), 1)
     at = lambda lag: float(lags[list(beyond.LAGS).index(lag)] / both)
@@ -289,7 +286,10 @@ def report_text(meta: dict, st: dict, figs: list[str]) -> str:
     lines += _table(["skills", "apart (word steps)"],
                     [[k.replace("-", " vs "), f"{_num(d['mean'], 2)} ± {_num(d['ci'], 2)}"]
                      for k, d in h4["apart"].items()])
-    lines += ["", "## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
+    lines += [""]
+    if "beside" in st:
+        lines += beside_lines(st["beside"], meta["run"])
+    lines += ["## Figures", ""] + [f"![{f}](figures/{f})" for f in figs]
     return "\n".join(lines) + "\n"
 
 
@@ -298,12 +298,15 @@ def default_out(run_dir: str | Path) -> Path:
 
 
 def write_beyond(run_dir: str | Path, out: str | Path | None = None,
-                 progress: bool = True) -> Path:
+                 progress: bool = True, beside_dir: str | Path | None = None) -> Path:
     """Analyse the run in ``run_dir`` and write ``out`` (default results/beyond/<run>):
-    ``beyond.npz``, ``beyond.json``, ``report.md``, ``figures/``. Returns the report."""
+    ``beyond.npz``, ``beyond.json``, ``report.md``, ``figures/``; with ``beside_dir``,
+    the run beside that base run (``beside``; its analysis already written). Returns
+    the report."""
     from jcount import beyond_figures, report
     run = analysis.load_run(run_dir)
     beyond.check_run(run)
+    base = load_base(beside_dir, run) if beside_dir is not None else None
     out = Path(out) if out is not None else default_out(run_dir)
     if out.exists() and not out.is_dir():
         raise JcountError(f"--out {out} is a file, not a folder")
@@ -312,10 +315,14 @@ def write_beyond(run_dir: str | Path, out: str | Path | None = None,
     rerun = f"{report.rerun_command(run, len(run.seeds))} --out {run.path}-rerun"
     r = beyond.analyse(run, rerun, progress=progress)
     st = statistics(r)
+    command = f"jcount beyond {run_dir} --out {out}"
+    if base is not None:
+        st["beside"] = beside(run, r, *base)
+        command += f" --beside {beside_dir}"
     meta = {"run": str(run_dir), "seeds": len(run.seeds), "seed_list": list(run.seeds),
             "study": run.config.study, "scale": run.config.scale,
             "config_digest": run.config.digest(), "commit": code_commit(),
-            "command": f"jcount beyond {run_dir} --out {out}"}
+            "command": command}
     out.mkdir(parents=True, exist_ok=True)
     save_npz(out / "beyond.npz", r, compress=True)
     with atomic_path(out / "beyond.json") as tmp:
@@ -334,3 +341,107 @@ def load_beyond(path: str | Path) -> tuple[dict, dict]:
                           f"{path}` first")
     r = dict(load_npz(path / "beyond.npz", "analysis", "run jcount beyond again"))
     return r, json.loads((path / "beyond.json").read_text())
+
+
+# ---------------------------------------------------------------------------------------
+# A run beside its base: two runs of one study with the same seeds and the same
+# pre-training, whose main trainings differ (the training with an erring puppet,
+# studies/study2_puppet_incorrect.toml, beside Study 2), compared seed by seed: the
+# paper's accuracies at the end and what these analyses measured of each run's final
+# networks; paired t-tests over seeds (a seed's two networks start from one pre-trained
+# network). ``jcount beyond RUN_DIR --beside BASE_DIR``.
+
+def _flat(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def differences(run: analysis.Run, base: analysis.Run) -> list[str]:
+    """The config fields in which ``run`` differs from ``base`` ("field: run's vs
+    base's"; a field one of them omits reads "(default)")."""
+    a, b = (_flat(r.config.to_dict()) for r in (run, base))
+    a.pop("description", None), b.pop("description", None)
+    return [f"{k}: {a.get(k, '(default)')} vs {b.get(k, '(default)')}"
+            for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
+def check_pair(run: analysis.Run, base: analysis.Run) -> list[str]:
+    """Before any compile: the two runs can be paired seed by seed. Returns how they
+    differ."""
+    where = f"{run.path} beside {base.path}"
+    if run.config.study != base.config.study:
+        raise JcountError(f"{where}: runs of different studies ({run.config.study} and "
+                          f"{base.config.study}); a run is set beside a run of its own study")
+    if list(run.seeds) != list(base.seeds):
+        raise JcountError(f"{where}: different seeds ({run.seeds[0]}-{run.seeds[-1]} and "
+                          f"{base.seeds[0]}-{base.seeds[-1]}); a paired comparison needs "
+                          f"the same seeds")
+    if run.config.pretraining_key() != base.config.pretraining_key():
+        raise JcountError(f"{where}: different pre-trainings; a paired comparison needs "
+                          f"each seed's two networks to start from one pre-trained network")
+    diff = differences(run, base)
+    if not diff:
+        raise JcountError(f"{where}: the same config; there is nothing to compare")
+    return diff
+
+
+def beside_measures(run: analysis.Run, r: dict) -> dict[str, np.ndarray]:
+    """Per seed [S]: each measure the comparison reports, by its label."""
+    acc = run.accuracy(run.lengths[-1])                                   # [S, 6]
+    out = {f"number accuracy, {s.replace('_', ' ')}": acc[:, SKILLS.index(s)]
+           for s in SKILLS[:3]}
+    out.update({f"number accuracy, {LABEL[s]}": acc[:, SKILLS.index(s)] for s in COUNTING})
+    gesture = run.accuracy(run.lengths[-1], metric="gesture")
+    out["gesture accuracy, pointing"] = gesture[:, SKILLS.index("pointing")]
+    n = r["puppet_n"]
+    for e, name in enumerate(puppet.ERRORS):
+        out[f"puppet {name}: number accuracy"] = beyond.rate(r["puppet_right"][:, e], n[:, e])
+        out[f"puppet {name}: final answer n"] = beyond.rate(r["puppet_final"][:, e], n[:, e])
+        if e:
+            out[f"puppet {name}: final answer = the puppet's points"] = beyond.rate(
+                r["puppet_follows"][:, e], n[:, e])
+    after, without = beyond.wrong_after(r["cross"])
+    out["counting with pointing: wrong after a pointing error"] = after
+    out["counting with pointing: wrong without one"] = without
+    for i, s in enumerate(COUNTING):
+        out[f"Hidden 4 rho (word, component 1), {LABEL[s]}"] = r["h4_rho"][:, i]
+    return out
+
+
+def beside(run: analysis.Run, r: dict, base: analysis.Run, base_r: dict) -> dict:
+    """{"base": path, "differs": [...], "rows": [[label, run's, base's, paired], ...]}:
+    each measure's mean ± CI over seeds in both runs and the paired t-test (run - base)."""
+    diff = check_pair(run, base)
+    a, b = beside_measures(run, r), beside_measures(base, base_r)
+    return {"base": str(base.path), "differs": diff,
+            "rows": [[k, _mci(a[k]), _mci(b[k]), _paired(a[k], b[k])] for k in a]}
+
+
+def load_base(path: str | Path, run: analysis.Run) -> tuple[analysis.Run, dict]:
+    """The base run and its ``jcount beyond`` arrays (at their default place), checked to
+    pair with ``run``: before the run's own analysis compiles anything."""
+    base = analysis.load_run(path)
+    check_pair(run, base)
+    where = default_out(base.path)
+    if not (where / "beyond.npz").exists():
+        raise JcountError(f"--beside {path}: its analysis is not in {where}; run `jcount "
+                          f"beyond {path}` first")
+    r, _ = load_beyond(where)
+    return base, r
+
+
+def beside_lines(cmp: dict, run: str) -> list[str]:
+    lines = [f"## Beside `{cmp['base']}`", "",
+             f"The same seeds and the same pre-trained networks as `{cmp['base']}`; the "
+             f"main trainings differ in: " + "; ".join(f"`{d}`" for d in cmp["differs"])
+             + f" (`{run}` vs `{cmp['base']}`). Each measure per seed in both runs; the "
+             "t-test is paired over seeds (this run minus the base). The puppet's rows "
+             "are the test-time condition above, in both runs.", ""]
+    lines += _table(["measure", "this run", "base", "paired"],
+                    [[k, _ci(a), _ci(b), _p(p)] for k, a, b, p in cmp["rows"]])
+    return lines + [""]

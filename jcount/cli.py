@@ -104,7 +104,8 @@ def _cmd_report(args: argparse.Namespace) -> None:
 
 def _cmd_beyond(args: argparse.Namespace) -> None:
     from jcount import beyond_report
-    path = beyond_report.write_beyond(args.run_dir, args.out, progress=not args.quiet)
+    path = beyond_report.write_beyond(args.run_dir, args.out, progress=not args.quiet,
+                                      beside_dir=args.beside)
     print(f"wrote {path.parent}/beyond.npz, beyond.json, report.md and figures/")
 
 
@@ -223,6 +224,10 @@ def make_parser() -> argparse.ArgumentParser:
                                      "the cache)")
     bey.add_argument("--out", default=None,
                      help="output folder [results/beyond/<run folder's name>]")
+    bey.add_argument("--beside", default=None, metavar="BASE_DIR",
+                     help="also compare the run, seed by seed, with a run of the same "
+                          "study, seeds and pre-training trained otherwise (its analysis "
+                          "written first, at results/beyond/<its name>)")
     bey.add_argument("--quiet", action="store_true", help="no progress bar")
     bey.set_defaults(run=_cmd_beyond)
 

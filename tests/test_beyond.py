@@ -344,6 +344,48 @@ def test_robustness_sets_runs_side_by_side(tiny_run, tmp_path, monkeypatch):
         robustness.compare([tiny_run])
 
 
+def test_beyond_beside_a_run_trained_otherwise(tiny_run, tmp_path, monkeypatch, capsys):
+    """A run trained with an erring puppet beside its base (the same seed and
+    pre-training): each row holds the two runs' own per-seed values; a pair that cannot
+    be paired, or a base not analysed, is named before any compile."""
+    import dataclasses
+    import shutil
+
+    from test_run import tiny
+    monkeypatch.chdir(tmp_path)
+    cfg = tiny(study=2)
+    erring = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, puppet_errors=0.5))
+    out, base = tmp_path / "erring", tmp_path / "base"
+    run.run_study(erring, [0], out, progress=False)
+    shutil.copytree(tiny_run, base)
+    assert cli.main(["beyond", str(out), "--beside", str(base), "--quiet"]) == 2
+    assert "run `jcount beyond" in capsys.readouterr().err
+    assert cli.main(["beyond", str(base), "--quiet"]) == 0
+    assert cli.main(["beyond", str(out), "--beside", str(base), "--quiet"]) == 0
+    where = tmp_path / "results/beyond/erring"
+    r, bj = beyond_report.load_beyond(where)
+    cmp = bj["statistics"]["beside"]
+    assert cmp["differs"] == ["main.puppet_errors: 0.5 vs (default)"]
+    rows = {k: (a["mean"], b["mean"]) for k, a, b, _ in cmp["rows"]}
+    mine, theirs = analysis.load_run(out), analysis.load_run(base)
+    assert rows["number accuracy, counting with pointing"] == pytest.approx(
+        (mine.accuracy(4)[0, 3], theirs.accuracy(4)[0, 3]))
+    base_r, _ = beyond_report.load_beyond(tmp_path / "results/beyond/base")
+    for e, name in enumerate(puppet.ERRORS):
+        right = [beyond.rate(x["puppet_right"][:, e], x["puppet_n"][:, e])[0]
+                 for x in (r, base_r)]
+        assert rows[f"puppet {name}: number accuracy"] == pytest.approx(right)
+    assert "## Beside `" in (where / "report.md").read_text()
+    # what cannot be paired
+    with pytest.raises(JcountError, match="the same config"):
+        beyond_report.check_pair(theirs, theirs)
+    with pytest.raises(JcountError, match="different seeds"):
+        beyond_report.check_pair(analysis.Run(out, erring, [1], {}, {}), theirs)
+    bright = dataclasses.replace(erring, rendering="bright")
+    with pytest.raises(JcountError, match="different pre-trainings"):
+        beyond_report.check_pair(analysis.Run(out, bright, [0], {}, {}), theirs)
+
+
 # ---- jcount show (issue 21)
 
 def test_show_episode_is_the_evaluations_own_loop(tiny_run):
