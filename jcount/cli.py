@@ -96,6 +96,15 @@ def _cmd_study(args: argparse.Namespace) -> None:
         print(f"wrote {out}/report.md and {out}/figures/")
 
 
+def _cmd_paper(args: argparse.Namespace) -> None:
+    from jcount import paper
+    out = args.out or ("results/paper" + ("" if args.scale == "paper" else f"-{args.scale}"))
+    path = paper.run_paper(_seeds(args), out, args.scale, progress=not args.quiet)
+    timing = path.parent / "paper.json"
+    print(f"wrote {path} (the findings table)" + (f" and {timing}" if timing.exists() else "")
+          + f"; the studies in {path.parent}/")
+
+
 def _cmd_report(args: argparse.Namespace) -> None:
     from jcount import report
     path = report.write_report(args.run_dir)
@@ -212,6 +221,16 @@ def make_parser() -> argparse.ArgumentParser:
                        help="skip report.md and figures/ (make them later: jcount report)")
     ray_options(study)
     study.set_defaults(run=_cmd_study)
+
+    pap = sub.add_parser("paper", help="the whole protocol: the pre-training and Studies "
+                                       "1-3 in one resumable command, with an index "
+                                       "report and the findings table")
+    run_options(pap, 30)
+    pap.set_defaults(scale="paper")
+    pap.add_argument("--out", default=None,
+                     help="output folder, the studies' folders in it [results/paper at "
+                          "paper scale, results/paper-quick at quick]")
+    pap.set_defaults(run=_cmd_paper)
 
     rep = sub.add_parser("report", help="statistics, figures and report.md of a study run")
     rep.add_argument("run_dir", help="a folder a study wrote (config.toml, metrics.npz)")

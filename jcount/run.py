@@ -56,7 +56,7 @@ def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> None:
                           f"{advice}")
     if not resume:
         held = [f for f in RUN_FILES if (out / f).exists()]
-        if held == ["config.toml"] and not _run_in_progress(out):
+        if held == ["config.toml"] and not run_in_progress(out):
             return
         if held:
             raise JcountError(f"--out {out} holds a run in progress ({', '.join(held)}); "
@@ -71,7 +71,7 @@ def check_out_dir(out: Path, cfg: Config, seeds, resume: bool) -> None:
                           f"(differs in: {', '.join(diff)})")
 
 
-def _run_in_progress(out: Path) -> bool:
+def run_in_progress(out: Path) -> bool:
     """Whether the run whose ``config.toml`` is in ``out`` has a checkpoint to resume (an
     unreadable config.toml counts as one: it is not ours to replace)."""
     try:
