@@ -41,10 +41,10 @@ def digest_of(*parts) -> str:
 
 
 def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | None = None,
-             on_chunk=None):
+             on_chunk=None, clock: dict | None = None):
     """The pre-trained networks of ``seeds`` (params with a seed axis, and the metrics of
     the pre-training stages), from the cache, training the seeds it lacks
-    (``on_chunk(iterations)`` after each of their chunks)."""
+    (``on_chunk(iterations)`` after each of their chunks; ``clock``: ``training.timed``)."""
     seeds = [int(s) for s in seeds]
     missing = [s for s in seeds if not seed_file(cfg, s).exists()]
     if missing:
@@ -56,7 +56,7 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
         params = init_params(cfg, seed_keys(missing))
         params, metrics = run_stages(cfg, stages, 0, missing, params, ckpt_path=ckpt_path,
                                      digest=digest, resume=resume, progress=progress,
-                                     stop_after=stop_after, on_chunk=on_chunk)
+                                     stop_after=stop_after, on_chunk=on_chunk, clock=clock)
         for i, s in enumerate(missing):
             arrays = flatten_params(jax.tree.map(lambda a, i=i: a[i], params))
             for stage, m in metrics.items():

@@ -263,8 +263,31 @@ def index_text(out: Path, scale: str, seeds) -> str:
             took = "(not in this run)"
         lines.append(f"| {key if key == 'pretraining' else f'Study {key}'} | {link} | "
                      f"{took} |")
+    lines += time_lines(out, names)
     lines += ["", "## The paper's findings, here", ""] + findings_table(out, scale)
     return "\n".join(lines) + "\n"
+
+
+KINDS = ("train", "evaluate", "render", "first_calls", "checkpoint", "other")
+
+
+def time_lines(out: Path, names: dict) -> list[str]:
+    """Where each study's time went (its summary's ``time_s``: ``training.timed``),
+    minutes per kind of work; a study whose summary predates it is left out."""
+    rows = []
+    for n in STUDIES:
+        path = out / names[n] / "summary.json"
+        spent = read_json(path, "summary file").get("time_s") if path.exists() else None
+        if not spent:
+            continue
+        for part in ("pretraining", "main"):
+            t = spent[part]
+            rows.append([f"Study {n}, {part}"] + [f"{t.get(k, 0.0) / 60:.1f}" for k in KINDS])
+    if not rows:
+        return []
+    return (["", "Where the time went (minutes; first calls: compiling a program and its "
+                 "first run; other: loading the cache, statistics, writing the files):", ""]
+            + report._table(["stage"] + [k.replace("_", " ") for k in KINDS], rows))
 
 
 def write_index(out: str | Path, scale: str, seeds=None) -> Path:

@@ -30,7 +30,7 @@ from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_met
 from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
 from jcount.metrics import merge_parts, select
 from jcount.skills import COUNTING, SKILLS
-from jcount.training import RunInterrupted, run_stages
+from jcount.training import RunInterrupted, clock_summary, run_stages
 
 
 def study_runs(stage: StageConfig, seeds) -> list[int]:
@@ -118,25 +118,34 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
             cluster, cfg, seeds, out, resume=resume, progress=progress, on_poll=on_poll)
         return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0, clean,
                        source)
-    params, pre_metrics = pretrain(cfg, seeds, progress=progress)
+    pre_clock, clock = {}, {}
+    t = time.time()
+    params, pre_metrics = pretrain(cfg, seeds, progress=progress, clock=pre_clock)
+    pre_clock["_wall"] = time.time() - t
     if in_programs:
         main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
-                              progress=progress, stop_after=stop_after)
+                              progress=progress, stop_after=stop_after, clock=clock)
     else:
         main = train_main(cfg, cfg.main, seeds, params, ckpt_path, digest, ckpt,
-                          progress=progress, stop_after=stop_after)
+                          progress=progress, stop_after=stop_after, clock=clock)
     return _finish(cfg, seeds, out, {**pre_metrics, cfg.main.name: main}, t0,
                    lambda: [f.unlink(missing_ok=True) for f in _search_files(ckpt_path)],
-                   source)
+                   source, (pre_clock, clock))
 
 
 def _finish(cfg: Config, seeds, out: Path, metrics: dict, t0: float, clean,
-            source: str | None = None) -> dict:
-    """Write the run's metrics and summary, then ``clean()`` its checkpoints."""
+            source: str | None = None, clocks: tuple | None = None) -> dict:
+    """Write the run's metrics and summary (with ``clocks``, where the pre-training's
+    and the main training's time went: ``training.timed``), then ``clean()`` its
+    checkpoints."""
     write_metrics(out / "metrics.npz", cfg, seeds, metrics)
     summary = summarize(cfg, seeds, metrics, wall_s=time.time() - t0)
     if source is not None and source != str(cfg.study):
         summary["source"] = source
+    if clocks is not None:
+        pre, main = clocks
+        summary["time_s"] = {"pretraining": clock_summary(pre, pre["_wall"]),
+                             "main": clock_summary(main, summary["wall_s"] - pre["_wall"])}
     write_summary(out / "summary.json", summary)
     clean()
     return summary
@@ -173,7 +182,7 @@ def length_programs(lengths, per_program: int) -> list[tuple[int, ...]]:
 
 def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, phase: str,
                    lengths, *, resume: bool, progress: bool, stop_after: int | None,
-                   done: list) -> dict[str, np.ndarray]:
+                   done: list, clock: dict | None = None) -> dict[str, np.ndarray]:
     """The main training's runs of ``lengths`` (every seed at each), as programs of
     ``main.lengths_per_program`` lengths run one after another (memory: a program holds
     its runs' networks, optimizer states and test images). Each program's metrics are
@@ -200,7 +209,7 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
         if left is not None and left <= 0:
             raise RunInterrupted(f"stopped after {done[0]} chunks")
         m = train_main(cfg, sub, seeds, params, sub_ckpt, sub_digest, ckpt,
-                       progress=progress, stop_after=left, on_chunk=count)
+                       progress=progress, stop_after=left, on_chunk=count, clock=clock)
         save_npz(part, m)
         sub_ckpt.unlink(missing_ok=True)
         parts.append(m)
@@ -208,7 +217,8 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
 
 
 def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
-                   resume: bool, progress: bool, stop_after: int | None):
+                   resume: bool, progress: bool, stop_after: int | None,
+                   clock: dict | None = None):
     """A length search in programs of ``lengths_per_program`` lengths, coarse then fine
     where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
     coarse means; they train from the same pre-trained networks, on the same training and
@@ -219,7 +229,8 @@ def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
         for f in _search_files(ckpt_path):
             f.unlink(missing_ok=True)
     done = [0]
-    kw = dict(resume=resume, progress=progress, stop_after=stop_after, done=done)
+    kw = dict(resume=resume, progress=progress, stop_after=stop_after, done=done,
+              clock=clock)
     coarse = _train_lengths(cfg, seeds, params, ckpt_path, digest, "coarse", stage.lengths,
                             **kw)
     if not stage.refine:

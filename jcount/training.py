@@ -3,6 +3,8 @@ chunk by chunk for every run at once, evaluated between chunks, checkpointed aft
 with a progress bar; a killed run resumes bit-identical to an uninterrupted one."""
 from __future__ import annotations
 
+import contextlib
+import time
 from pathlib import Path
 from typing import NamedTuple
 
@@ -18,6 +20,36 @@ from jcount.programs import (Knobs, config_knobs, init_opt_state, make_chunk,
                              make_evaluate, render_tests)
 from jcount.scene import render
 from jcount.skills import COUNTING
+
+
+# The programs called so far in this process (``timed``: a first call compiles).
+_CALLED: set[int] = set()
+
+
+def timed(clock: dict | None, key: str, program=None):
+    """Add the block's wall time to ``clock[key]`` (a run's time per kind of work:
+    train, evaluate, render, checkpoint). A ``program``'s first call in this process
+    goes to ``clock["first_calls"]`` instead: it compiles (or loads) the program, then
+    runs it once. Callers block on the program's outputs inside the block."""
+    @contextlib.contextmanager
+    def block():
+        t = time.perf_counter()
+        yield
+        first = program is not None and id(program) not in _CALLED
+        if program is not None:
+            _CALLED.add(id(program))
+        if clock is not None:
+            k = "first_calls" if first else key
+            clock[k] = clock.get(k, 0.0) + time.perf_counter() - t
+    return block()
+
+
+def clock_summary(clock: dict, wall_s: float) -> dict:
+    """``clock`` for a summary: seconds per kind of work, "other" the rest of
+    ``wall_s`` (the host's statistics and writing the run's files among it)."""
+    out = {k: round(v, 1) for k, v in clock.items() if not k.startswith("_")}
+    out["other"] = round(wall_s - sum(out.values()), 1)
+    return out
 
 
 class RunInterrupted(Exception):
@@ -48,7 +80,8 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
 
 
 def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point: int,
-                    stage: StageConfig, eval_every: int, knobs: Knobs) -> None:
+                    stage: StageConfig, eval_every: int, knobs: Knobs,
+                    clock: dict | None = None) -> None:
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
     every point if the stage asks, else at each run's last point. ``images``: the
@@ -60,9 +93,13 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
         mask = active if (ti == 0 or stage.extra_sets_every_point) else last
         if mask.any():
             if name not in images:
-                images[name] = render_tests()(scene, tests[name])
-            m["accuracy"][:, point, ti] = np.asarray(
-                evaluate(params, scene, tests[name], images[name], jnp.asarray(mask), knobs))
+                with timed(clock, "render", render_tests()):
+                    images[name] = render_tests()(scene, tests[name])
+                    images[name].block_until_ready()
+            with timed(clock, "evaluate", evaluate):
+                m["accuracy"][:, point, ti] = np.asarray(
+                    evaluate(params, scene, tests[name], images[name], jnp.asarray(mask),
+                             knobs))
 
 
 class RunPlan(NamedTuple):
@@ -82,14 +119,14 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, encoder: str = "local",
                seed_batch: int | None = None, plan: RunPlan | None = None,
-               on_chunk=None, scene: render.Scene | None = None):
+               on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
     ``plan``: per-run rates, lengths and network settings (a sweep group).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
     ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
-    stage starts with a fresh optimizer state. Returns ``(params, metrics)``, metrics per
-    stage name."""
+    stage starts with a fresh optimizer state. ``clock``: where the time goes
+    (``timed``). Returns ``(params, metrics)``, metrics per stage name."""
     keys = seed_keys(seeds)
     n = len(seeds)
     scene = render.scene_of(cfg) if scene is None else scene
@@ -132,20 +169,22 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 m = empty_metrics(cfg, stage, n)
                 m["lengths"] = lengths
                 _evaluate_point(evaluate, params, scene, tests, images, m, 0, stage,
-                                cfg.eval_every, knobs)
+                                cfg.eval_every, knobs, clock)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
-                params, opt_state, ls, skills = chunk(
-                    params, opt_state, scene, train, jnp.int32(start), etas, keys.schedule,
-                    schedule, jnp.asarray(lengths, jnp.int32), knobs)
-                sl = slice(start, start + cfg.eval_every)
-                m["loss"][:, sl] = np.asarray(ls)
-                m["skills"][:, sl] = np.asarray(skills)
+                with timed(clock, "train", chunk):
+                    params, opt_state, ls, skills = chunk(
+                        params, opt_state, scene, train, jnp.int32(start), etas,
+                        keys.schedule, schedule, jnp.asarray(lengths, jnp.int32), knobs)
+                    sl = slice(start, start + cfg.eval_every)
+                    m["loss"][:, sl] = np.asarray(ls)
+                    m["skills"][:, sl] = np.asarray(skills)
                 _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
-                                cfg.eval_every, knobs)
-                write_checkpoint(ckpt_path, digest, seeds,
-                                 Checkpoint(si, c + 1, params, metrics, opt_state))
+                                cfg.eval_every, knobs, clock)
+                with timed(clock, "checkpoint"):
+                    write_checkpoint(ckpt_path, digest, seeds,
+                                     Checkpoint(si, c + 1, params, metrics, opt_state))
                 bar.update(cfg.eval_every)
                 bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
                 if on_chunk is not None:

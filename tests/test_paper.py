@@ -3,6 +3,7 @@
 that holds another run before anything compiles, and its findings table is the
 README's."""
 import dataclasses
+import json
 import sys
 from pathlib import Path
 
@@ -58,7 +59,14 @@ def test_paper_equals_the_studies_one_by_one(whole, tmp_path):
         run.run_study(_configs()[n], [0], alone, progress=False)
         _same(out / names[n], alone)                  # Study 2's was resumed
     assert all((out / names[n] / "report.md").exists() for n in (1, 2, 3))
+    # where the time went adds up to the run's wall time
+    summary = json.loads((out / names[3] / "summary.json").read_text())
+    spent = summary["time_s"]
+    assert {"train", "evaluate", "first_calls"} <= set(spent["main"])
+    assert sum(map(sum, (p.values() for p in spent.values()))) == pytest.approx(
+        summary["wall_s"], abs=0.5)
     text = index.read_text()
+    assert "Where the time went" in text
     assert "## The paper's findings, here" in text
     assert text.count("| Study 3 |") >= 3             # its search, its findings
     assert (out / names["pretraining"] / "summary.json").exists()
