@@ -121,7 +121,8 @@ def test_resume_after_a_kill_equals_uninterrupted(study, tmp_path):
     assert sorted(a) == sorted(b)
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
-    drop = lambda s: {k: v for k, v in s.items() if k not in ("wall_s", "peak_rss_gb")}
+    drop = lambda s: {k: v for k, v in s.items() if k not in ("wall_s", "peak_rss_gb",
+                                                               "time_s")}
     assert drop(resumed) == drop(summary)
     assert not ckpt.exists()
     with pytest.raises(JcountError, match="already holds a complete run"):
