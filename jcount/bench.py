@@ -2,7 +2,7 @@
 evaluation, for 1 seed and for many seeds in one program, the fast paths ("local": plain
 image + local corrections; "variants": 24 full encodings per layout) beside the plain
 path, measured in one run. Prints a table (or JSON) and the projected wall time of Study 2 at
-the paper's scale."""
+the paper's scale, and of the whole paper (``jcount paper``)."""
 from __future__ import annotations
 
 import dataclasses
@@ -104,7 +104,7 @@ def _torch_rows(cfg, iterations: int) -> list[dict]:
 
 
 def bench(many: int = 30, iterations: int = 4, plain: bool = True,
-          torch: bool = True, study=2) -> dict:
+          torch: bool = True, study=2, protocol: bool = True) -> dict:
     """Measure; ``iterations`` per timed chunk (small: the plain path is slow). ``study``:
     whose config and main training (a number or a study file, e.g.
     ``jcount/studies/uncalibrated2.toml`` to time the values before the calibration on
@@ -157,7 +157,9 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                            "seed_it_per_s": round(rate, 2),
                            "seconds": round(st.iterations * many / rate)}
     train_s = sum(v["seconds"] for v in stages.values())
-    return {
+    whole = ({"paper_projection_s": protocol_projection(many, iterations, evn)}
+             if protocol else {})
+    return {**whole,
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(),
                     "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                     "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -177,6 +179,40 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                                       "evaluation": round((points + extra) * evn),
                                       "seconds": round(train_s + (points + extra) * evn)},
     }
+
+
+def protocol_projection(many: int, iterations: int, evaluation_s: float) -> dict:
+    """The whole paper (``jcount paper``) at the paper's scale with ``many`` seeds,
+    projected from measured rates: each stage's chunk timed at its own batch (the
+    pre-trainings, the three studies' main trainings), times its seed-iterations (Study
+    3: the coarse lengths' sum; its fine phase, at most 4 more lengths, not counted),
+    plus one evaluation of ``many`` seeds (``evaluation_s``, one test set) per point and
+    test set evaluated. Compiles, rendering and writing not counted."""
+    pre = studies.pretraining_config("paper")
+    stages, total = {}, {"training": 0.0, "evaluation": 0.0}
+    work = [(s.name, pre, s, [s.iterations]) for s in pre.pretraining]
+    for n in (1, 2, 3):
+        cfg = studies.study_config(n, "paper")
+        work.append((f"study{n}", cfg, cfg.main, list(cfg.main.lengths) or
+                     [cfg.main.iterations]))
+    for name, cfg, stage, lengths in work:
+        short = dataclasses.replace(stage, iterations=iterations, lengths=(), refine=0,
+                                    lengths_per_program=0)
+        timing = dataclasses.replace(cfg, eval_every=iterations)
+        rate = many * iterations / _time_chunk(timing, short, many, "local", repeats=3)[1]
+        seed_its = sum(lengths) * many
+        sets = lambda L: (3 * (L // cfg.eval_every + 1) if stage.extra_sets_every_point
+                          else L // cfg.eval_every + 1 + 2)
+        evals = sum(sets(L) for L in lengths)          # of all ``many`` seeds at once
+        train_s, eval_s = seed_its / rate, evals * evaluation_s
+        stages[name] = {"lengths": lengths, "batch": stage.n_sub_batches * 10,
+                        "seed_it_per_s": round(rate, 2), "training_s": round(train_s),
+                        "evaluations": evals, "evaluation_s": round(eval_s)}
+        total["training"] += train_s
+        total["evaluation"] += eval_s
+    return {"seeds": many, "stages": stages,
+            **{k: round(v) for k, v in total.items()},
+            "seconds": round(sum(total.values()))}
 
 
 def _cpu_name() -> str:
@@ -222,7 +258,27 @@ def format_table(result: dict) -> str:
                  f"iterations ({p['training']} s: {per_stage}) + {p['evaluations']} "
                  f"evaluations ({p['evaluation']} s) = {p['seconds'] / 60:.1f} min "
                  f"(compiles and start-up not counted)")
+    q = result.get("paper_projection_s")
+    if q:
+        parts = ", ".join(f"{k} {v['training_s'] / 60:.0f} + {v['evaluation_s'] / 60:.0f} min"
+                          for k, v in q["stages"].items())
+        lines.append(f"projected whole paper (jcount paper), {q['seeds']} seeds: training "
+                     f"{q['training'] / 60:.0f} min + evaluation {q['evaluation'] / 60:.0f} "
+                     f"min = {q['seconds'] / 60:.0f} min ({parts}; Study 3's coarse lengths "
+                     f"only; compiles and start-up not counted)")
+        measured = measured_paper()
+        if measured:
+            lines.append("measured (results/paper/paper.json): " + ", ".join(
+                f"{k} {v / 60:.1f} min" for k, v in measured.items())
+                + f", total {sum(measured.values()) / 60:.1f} min")
     return "\n".join(lines)
+
+
+def measured_paper(path: str = "results/paper/paper.json") -> dict:
+    """The wall time per stage of the last ``jcount paper`` in ``path``, if any."""
+    from pathlib import Path
+    p = Path(path)
+    return json.loads(p.read_text()).get("wall_s", {}) if p.exists() else {}
 
 
 def main(as_json: bool = False, many: int = 30, iterations: int = 4,
