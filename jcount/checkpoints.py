@@ -1,6 +1,7 @@
 """Checkpoints (design.md "The run"): a run's parameters, optimizer state and metrics
-so far, saved atomically after every chunk and checked, on resume, against the run that
-wants them (format, config digest, seeds, position, every shape)."""
+so far, saved atomically after a chunk (every ``training.CHECKPOINT_EVERY_S``) and
+checked, on resume, against the run that wants them (format, config digest, seeds,
+position, every shape)."""
 from __future__ import annotations
 
 from pathlib import Path

@@ -99,7 +99,7 @@ def read_json(path: str | os.PathLike, what: str = ""):
 
 def save_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
     """Write ``arrays`` as an .npz, atomically; ``compress``: zip-deflated (a run's
-    committed metrics; checkpoints, written after every chunk, are not)."""
+    committed metrics; checkpoints, written every few minutes, are not)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp, open(tmp, "wb") as f:
         (np.savez_compressed if compress else np.savez)(f, **arrays)

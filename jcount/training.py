@@ -1,6 +1,7 @@
 """The host loop (paper, "Training description"; design.md "The run"): stages trained
-chunk by chunk for every run at once, evaluated between chunks, checkpointed after each,
-with a progress bar; a killed run resumes bit-identical to an uninterrupted one."""
+chunk by chunk for every run at once, evaluated between chunks, checkpointed after a
+chunk every ``CHECKPOINT_EVERY_S`` seconds, with a progress bar; a killed run resumes
+bit-identical to an uninterrupted one."""
 from __future__ import annotations
 
 import contextlib
@@ -50,6 +51,12 @@ def clock_summary(clock: dict, wall_s: float) -> dict:
     out = {k: round(v, 1) for k, v in clock.items() if not k.startswith("_")}
     out["other"] = round(wall_s - sum(out.values()), 1)
     return out
+
+
+# How often a run writes its checkpoint (after the first chunk that ends this long after
+# the last write): each write of 30 runs' networks and Adam states is 0.7 GB, a few
+# seconds, and a chunk of Study 3's search 30-60 s. A kill loses at most this much.
+CHECKPOINT_EVERY_S = 300.0
 
 
 class RunInterrupted(Exception):
@@ -119,9 +126,11 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, encoder: str = "local",
                seed_batch: int | None = None, plan: RunPlan | None = None,
-               on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None):
+               on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None,
+               checkpoint_every_s: float | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
-    keys) for ``seeds`` (one per run) from ``params``; checkpoint after every chunk.
+    keys) for ``seeds`` (one per run) from ``params``; checkpoint after a chunk every
+    ``checkpoint_every_s`` (and at a ``stop_after``).
     ``plan``: per-run rates, lengths and network settings (a sweep group).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
     ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
@@ -143,6 +152,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
+    every = CHECKPOINT_EVERY_S if checkpoint_every_s is None else checkpoint_every_s
+    last_write = time.perf_counter()
     bar = _progress(total, stages[first_stage].name, progress, initial=done)
     try:
         for si in range(first_stage, len(stages)):
@@ -182,9 +193,12 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                     m["skills"][:, sl] = np.asarray(skills)
                 _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
                                 cfg.eval_every, knobs, clock)
-                with timed(clock, "checkpoint"):
-                    write_checkpoint(ckpt_path, digest, seeds,
-                                     Checkpoint(si, c + 1, params, metrics, opt_state))
+                stopping = stop_after is not None and chunks_run + 1 >= stop_after
+                if stopping or time.perf_counter() - last_write >= every:
+                    with timed(clock, "checkpoint"):
+                        write_checkpoint(ckpt_path, digest, seeds,
+                                         Checkpoint(si, c + 1, params, metrics, opt_state))
+                    last_write = time.perf_counter()
                 bar.update(cfg.eval_every)
                 bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
                 if on_chunk is not None:
