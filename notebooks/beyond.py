@@ -74,3 +74,48 @@ for name, (r, st) in found.items():
     h4 = st["statistics"]["hidden4"]
     display(Markdown("\n".join(f"- {s}: rho {d['mean']:.3f} ± {d['ci']:.3f}"
                                for s, d in h4["rho"].items())))
+
+# %% [markdown]
+# ## Robustness: which findings hold with other seeds and another rendering
+# `jcount robustness` sets the runs of one study side by side (results/robustness/).
+
+# %%
+import json
+
+for name in ("study2", "study3"):
+    for base in (Path("../results/robustness"), Path("results/robustness")):
+        if (base / name / "robustness.json").exists():
+            cmp = json.loads((base / name / "robustness.json").read_text())
+            runs = ", ".join(f"{m['run']} ({m['what']})" for m in cmp["runs"])
+            rows = [f"| {q} | " + " | ".join("yes" if ok else "no" for ok in oks) + " |"
+                    for part in ("paper", "beyond") for q, oks, _ in (cmp[part] or [])]
+            head = "| finding | " + " | ".join(f"run {i + 1}" for i in
+                                                range(len(cmp["runs"]))) + " |"
+            display(Markdown(f"**Study {cmp['study']}**: {runs}\n\n{head}\n|"
+                             + "---|" * (len(cmp["runs"]) + 1) + "\n" + "\n".join(rows)))
+            break
+    else:
+        print(f"results/robustness/{name} holds no comparison yet")
+
+# %% [markdown]
+# ## Trained with an erring puppet, beside the same seeds trained with a correct one
+# `jcount beyond RUN --beside BASE`: the same seeds and pre-trained networks, paired.
+
+# %%
+for base in (Path("../results/beyond"), Path("results/beyond")):
+    where = base / "study2_puppet_incorrect-seeds30"
+    if (where / "beyond.json").exists():
+        beside = json.loads((where / "beyond.json").read_text())["statistics"]["beside"]
+        display(Markdown("\n".join(
+            [f"Beside `{beside['base']}` (differs in: {'; '.join(beside['differs'])})", "",
+             "| measure | erring puppet in training | correct puppet | paired p |",
+             "|---|---|---|---|"]
+            + [f"| {k} | {100 * a['mean']:.1f} % | {100 * b['mean']:.1f} % | "
+               + (f"{p['p']:.3g}" if p["p"] is not None else "n/a") + " |"
+               if "rho" not in k else
+               f"| {k} | {a['mean']:.3f} | {b['mean']:.3f} | "
+               + (f"{p['p']:.3g}" if p["p"] is not None else "n/a") + " |"
+               for k, a, b, p in beside["rows"]])))
+        break
+else:
+    print("results/beyond/study2_puppet_incorrect-seeds30 holds no analysis yet")
