@@ -86,9 +86,9 @@ def make_chunk(cfg: Config, stage: StageConfig, encoder: str = "local",
                batch: int | None = None, traced: frozenset = frozenset()):
     """The training program of ``stage`` (``_make_chunk``), keyed by what decides it: the
     rates are data, so configs that differ only in them (two studies, a sweep's points)
-    share one compiled program."""
-    if stage.lengths:
-        traced = traced | {"lengths"}
+    share one compiled program. Per-run lengths are the host's (``training.run_stages``
+    gives the program only the runs still training), so they decide nothing here."""
+    traced = frozenset(traced) - {"lengths"}
     cfg = Config(network=_program_network(cfg.network, traced), reduction=cfg.reduction,
                  eval_every=cfg.eval_every, train_batches=cfg.train_batches,
                  feedback=cfg.feedback, optimizer=cfg.optimizer, momentum=cfg.momentum)
@@ -103,16 +103,15 @@ def _make_chunk(cfg: Config, stage: StageConfig, encoder: str, batch: int | None
     """A jitted program: ``eval_every`` training iterations of ``stage`` for all runs (a
     run is a seed, or a seed and a length in a length search, or a sweep's grid point and
     seed; ``batch``: how the run axis is batched, see ``over_seeds``). ``traced``: which
-    of ``TRACED`` the runs' ``Knobs`` and lengths set (a sweep group); else the config's.
+    of ``TRACED`` the runs' ``Knobs`` set (a sweep group); else the config's.
 
     Returns ``chunk(params, opt_state, scene, train, start, etas, schedule_keys,
     schedule, lengths, knobs)`` -> ``(params, opt_state, losses [R, n, 2], skills [R, n,
-    n_sub])``. A run past its own length (with ``stage.lengths`` or traced lengths) stays
-    as it is (losses NaN, skills -1); with ``lax.map`` over the runs its iterations are
-    skipped, not computed."""
+    n_sub])``: every run it is given trains the whole chunk (``lengths``: each run's own,
+    for Study 3's schedule). A run past its own length is not given to it
+    (``training.run_stages``)."""
     net, n_train = cfg.network, cfg.train_batches
     fixed = jnp.asarray([skill_id(s) for s in stage.skills], jnp.int32)
-    per_run_lengths = "lengths" in traced
 
     def one_run(state, scene, train, start, etas, key, schedule, length, knobs):
         run_net, mask = _run_network(net, knobs, traced)
@@ -142,16 +141,8 @@ def _make_chunk(cfg: Config, stage: StageConfig, encoder: str, batch: int | None
                 feedback=cfg.feedback, closed=closed, puppet_hand=hands)
             return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
-        def frozen(state, it):
-            return state, (jnp.full((2,), jnp.nan, jnp.float32),
-                           jnp.full((stage.n_sub_batches,), -1, jnp.int32))
-
-        def body(state, i):
-            it = start + i
-            if not per_run_lengths:
-                return step(state, it)
-            return jax.lax.cond(it < length, step, frozen, state, it)
-        return jax.lax.scan(body, state, jnp.arange(cfg.eval_every))
+        return jax.lax.scan(lambda s, i: step(s, start + i), state,
+                            jnp.arange(cfg.eval_every))
 
     def chunk(params, opt_state, scene, train, start, etas, keys, schedule, lengths, knobs):
         def per_run(xs, shared):

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -109,6 +110,37 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
                              knobs))
 
 
+def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scene, train,
+                 etas, schedule_keys, schedule, knobs, n_sub: int):
+    """One chunk of the runs still training at ``start`` (``start < lengths``; a length is
+    a multiple of the chunk, so a run trains all of it or none): the others are not given
+    to the program and stay as they are (losses NaN, skills -1). The program held a
+    conditional around the training step before (one per run and iteration); a run of
+    Study 3's search (60 runs) then trained at half the speed of a run alone (30 runs),
+    with the conditional once per chunk at 1/1.45 of it, and 60 runs without any at
+    1/1.31 (``experiments/search_cost.py``, on a busy machine: ratios of one run).
+    Returns (params, opt_state, losses [R, n, 2], skills [R, n, n_sub]), the last two
+    as numpy."""
+    lengths = np.asarray(lengths)
+    active = np.flatnonzero(start < lengths)
+    if len(active) == len(lengths):
+        params, opt_state, ls, skills = chunk(
+            params, opt_state, scene, train, jnp.int32(start), etas, schedule_keys,
+            schedule, jnp.asarray(lengths, jnp.int32), knobs)
+        return params, opt_state, np.asarray(ls), np.asarray(skills)
+    take = lambda tree: place_runs(jax.tree.map(lambda a: a[active], tree))
+    p, o, ls_a, sk_a = chunk(take(params), take(opt_state), scene, take(train),
+                             jnp.int32(start), take(etas), take(schedule_keys), schedule,
+                             jnp.asarray(lengths[active], jnp.int32), take(knobs))
+    put = lambda tree, sub: place_runs(jax.tree.map(lambda a, b: a.at[active].set(b),
+                                                    tree, sub))
+    ls_a, sk_a = np.asarray(ls_a), np.asarray(sk_a)
+    ls = np.full((len(lengths),) + ls_a.shape[1:], np.nan, np.float32)
+    skills = np.full((len(lengths),) + sk_a.shape[1:], -1, np.int32)
+    ls[active], skills[active] = ls_a, sk_a
+    return put(params, p), put(opt_state, o), ls, skills
+
+
 class RunPlan(NamedTuple):
     """A sweep group's per-run values (leading run axis), in place of its stages' own."""
     etas: dict[str, np.ndarray]      # stage name -> [R, 2] (eta_num, eta_gest)
@@ -185,12 +217,12 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
                 with timed(clock, "train", chunk):
-                    params, opt_state, ls, skills = chunk(
-                        params, opt_state, scene, train, jnp.int32(start), etas,
-                        keys.schedule, schedule, jnp.asarray(lengths, jnp.int32), knobs)
+                    params, opt_state, ls, skills = _train_chunk(
+                        chunk, start, lengths, params, opt_state, scene, train, etas,
+                        keys.schedule, schedule, knobs, stage.n_sub_batches)
                     sl = slice(start, start + cfg.eval_every)
-                    m["loss"][:, sl] = np.asarray(ls)
-                    m["skills"][:, sl] = np.asarray(skills)
+                    m["loss"][:, sl] = ls
+                    m["skills"][:, sl] = skills
                 _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
                                 cfg.eval_every, knobs, clock)
                 stopping = stop_after is not None and chunks_run + 1 >= stop_after
