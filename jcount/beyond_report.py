@@ -442,6 +442,8 @@ def beside_lines(cmp: dict, run: str) -> list[str]:
              + f" (`{run}` vs `{cmp['base']}`). Each measure per seed in both runs; the "
              "t-test is paired over seeds (this run minus the base). The puppet's rows "
              "are the test-time condition above, in both runs.", ""]
+    rho = lambda d: f"{_num(d['mean'])} ± {_num(d['ci'])}" if d["seeds"] else "n/a"
     lines += _table(["measure", "this run", "base", "paired"],
-                    [[k, _ci(a), _ci(b), _p(p)] for k, a, b, p in cmp["rows"]])
+                    [[k] + [(rho if "rho" in k else _ci)(d) for d in (a, b)] + [_p(p)]
+                     for k, a, b, p in cmp["rows"]])
     return lines + [""]
