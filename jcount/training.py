@@ -5,6 +5,7 @@ bit-identical to an uninterrupted one."""
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -13,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jcount import JcountError
 from jcount.checkpoints import Checkpoint, write_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.data import seed_keys, test_sets, training_sets
@@ -57,7 +59,22 @@ def clock_summary(clock: dict, wall_s: float) -> dict:
 # How often a run writes its checkpoint (after the first chunk that ends this long after
 # the last write): each write of 30 runs' networks and Adam states is 0.7 GB, a few
 # seconds, and a chunk of Study 3's search 30-60 s. A kill loses at most this much.
+# ``$JCOUNT_CHECKPOINT_EVERY_S`` sets it (0: after every chunk; the tests, whose kills
+# wait for a checkpoint, and Ray tasks started from them, inherit it).
 CHECKPOINT_EVERY_S = 300.0
+
+
+def checkpoint_every_s() -> float:
+    text = os.environ.get("JCOUNT_CHECKPOINT_EVERY_S")
+    if text is None:
+        return CHECKPOINT_EVERY_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise JcountError(f"$JCOUNT_CHECKPOINT_EVERY_S must be seconds >= 0, got {text!r}")
+    return value
 
 
 class RunInterrupted(Exception):
@@ -159,10 +176,10 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                progress: bool = True, stop_after: int | None = None, encoder: str = "local",
                seed_batch: int | None = None, plan: RunPlan | None = None,
                on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None,
-               checkpoint_every_s: float | None = None):
+               every_s: float | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` (one per run) from ``params``; checkpoint after a chunk every
-    ``checkpoint_every_s`` (and at a ``stop_after``).
+    ``every_s`` seconds (default ``checkpoint_every_s()``; and at a ``stop_after``).
     ``plan``: per-run rates, lengths and network settings (a sweep group).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
     ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
@@ -184,7 +201,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
-    every = CHECKPOINT_EVERY_S if checkpoint_every_s is None else checkpoint_every_s
+    every = checkpoint_every_s() if every_s is None else every_s
     last_write = time.perf_counter()
     bar = _progress(total, stages[first_stage].name, progress, initial=done)
     try:

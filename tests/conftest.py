@@ -7,6 +7,9 @@ import pytest
 import jcount
 
 jcount.configure()
+# Checkpoint after every chunk, as the kills of the resume tests expect (a run's default
+# is every 5 minutes: training.CHECKPOINT_EVERY_S); Ray workers started here inherit it.
+os.environ["JCOUNT_CHECKPOINT_EVERY_S"] = "0"
 
 
 @pytest.fixture(scope="module")

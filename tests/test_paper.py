@@ -62,7 +62,7 @@ def test_paper_equals_the_studies_one_by_one(whole, tmp_path):
     # where the time went adds up to the run's wall time
     summary = json.loads((out / names[3] / "summary.json").read_text())
     spent = summary["time_s"]
-    assert {"train", "evaluate", "first_calls"} <= set(spent["main"])
+    assert {"train", "evaluate"} <= set(spent["main"]) <= set(paper.KINDS)
     assert sum(map(sum, (p.values() for p in spent.values()))) == pytest.approx(
         summary["wall_s"], abs=0.5)
     text = index.read_text()

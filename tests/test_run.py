@@ -180,6 +180,27 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
                                   _metrics(out)["gesture_pretraining/accuracy"][0])
 
 
+def test_checkpoints_every_so_often(cache, tmp_path, monkeypatch):
+    """A checkpoint after a chunk once ``every_s`` has passed since the last write (0:
+    every chunk), from $JCOUNT_CHECKPOINT_EVERY_S by default; a bad value is named."""
+    cfg = tiny()
+    stage = cfg.pretraining[1]                                  # two chunks
+    p0 = data.init_params(cfg, data.seed_keys([0, 1]))
+    ck = tmp_path / "ck.npz"
+    seen = []
+    kw = dict(ckpt_path=ck, digest="d", progress=False,
+              on_chunk=lambda n: (seen.append(ck.exists()), ck.unlink(missing_ok=True)))
+    training.run_stages(cfg, (stage,), 1, [0, 1], p0, every_s=1e9, **kw)
+    assert seen == [False, False]
+    monkeypatch.setenv("JCOUNT_CHECKPOINT_EVERY_S", "0")
+    training.run_stages(cfg, (stage,), 1, [0, 1], p0, **kw)
+    assert seen == [False, False, True, True]
+    monkeypatch.setenv("JCOUNT_CHECKPOINT_EVERY_S", "soon")
+    with pytest.raises(JcountError, match=r"CHECKPOINT_EVERY_S must be seconds >= 0, got "
+                                          r"'soon'"):
+        training.run_stages(cfg, (stage,), 1, [0, 1], p0, **kw)
+
+
 def test_vmapped_seeds_equal_mapped_seeds(cache, tmp_path):
     """The seed axis batched by jax.vmap gives what lax.map over seeds gives."""
     cfg = tiny()
