@@ -30,22 +30,20 @@ from jcount.skills import COUNTING
 _CALLED: set[int] = set()
 
 
+@contextlib.contextmanager
 def timed(clock: dict | None, key: str, program=None):
     """Add the block's wall time to ``clock[key]`` (a run's time per kind of work:
     train, evaluate, render, checkpoint). A ``program``'s first call in this process
     goes to ``clock["first_calls"]`` instead: it compiles (or loads) the program, then
     runs it once. Callers block on the program's outputs inside the block."""
-    @contextlib.contextmanager
-    def block():
-        t = time.perf_counter()
-        yield
-        first = program is not None and id(program) not in _CALLED
-        if program is not None:
-            _CALLED.add(id(program))
-        if clock is not None:
-            k = "first_calls" if first else key
-            clock[k] = clock.get(k, 0.0) + time.perf_counter() - t
-    return block()
+    t = time.perf_counter()
+    yield
+    first = program is not None and id(program) not in _CALLED
+    if program is not None:
+        _CALLED.add(id(program))
+    if clock is not None:
+        k = "first_calls" if first else key
+        clock[k] = clock.get(k, 0.0) + time.perf_counter() - t
 
 
 def clock_summary(clock: dict, wall_s: float) -> dict:
@@ -128,7 +126,7 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
 
 
 def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scene, train,
-                 etas, schedule_keys, schedule, knobs, n_sub: int):
+                 etas, schedule_keys, schedule, knobs):
     """One chunk of the runs still training at ``start`` (``start < lengths``; a length is
     a multiple of the chunk, so a run trains all of it or none): the others are not given
     to the program and stay as they are (losses NaN, skills -1). The program held a
@@ -236,7 +234,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 with timed(clock, "train", chunk):
                     params, opt_state, ls, skills = _train_chunk(
                         chunk, start, lengths, params, opt_state, scene, train, etas,
-                        keys.schedule, schedule, knobs, stage.n_sub_batches)
+                        keys.schedule, schedule, knobs)
                     sl = slice(start, start + cfg.eval_every)
                     m["loss"][:, sl] = ls
                     m["skills"][:, sl] = skills
