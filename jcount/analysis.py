@@ -138,6 +138,14 @@ class Run:
     def runs_of(self, length: int) -> np.ndarray:
         return np.flatnonzero(self.main["lengths"] == length)
 
+    def has_curves(self, length: int) -> bool:
+        """Whether the runs of ``length`` were evaluated before their end (not so a
+        length of a search that keeps the chosen length's curves alone:
+        ``search_curves``)."""
+        before = self.main["iterations"] < length
+        return bool(np.isfinite(self.main["accuracy"][self.runs_of(length)][:, before, 0])
+                    .any())
+
     def point_of(self, iteration: int) -> int:
         its = self.main["iterations"]
         return int(np.argmin(np.abs(its - iteration)))
@@ -242,23 +250,28 @@ def refine_lengths(means: dict[int, float], step: int,
 
 def statistics_at(run: Run, length: int) -> dict:
     """Everything the paper reports about the end (and middle) of a training of
-    ``length`` iterations."""
+    ``length`` iterations; of a length evaluated at its end only (``Run.has_curves``),
+    the end's alone (no "middle", no "kept_skills")."""
     end = run.accuracy(length)
-    mid_it = int(run.main["iterations"][run.point_of(length / 2)])
     groups = _by_skill(end)
     out = {
         "length": length,
         "final": {s: _summary_of(v) for s, v in _by_skill(end, SKILLS).items()},
         "final_gesture": {s: _summary_of(v) for s, v in
                           _by_skill(run.accuracy(length, metric="gesture"), SKILLS).items()},
-        "middle_iteration": mid_it,
-        "middle": {s: _summary_of(v) for s, v in
-                   _by_skill(run.accuracy(length, mid_it)).items()},
+    }
+    curves = run.has_curves(length)
+    if curves:
+        mid_it = int(run.main["iterations"][run.point_of(length / 2)])
+        out["middle_iteration"] = mid_it
+        out["middle"] = {s: _summary_of(v) for s, v in
+                         _by_skill(run.accuracy(length, mid_it)).items()}
+    out.update({
         "mean_counting": round(mean_counting(run, length), 4),
         "anova": anova(groups),
         "tukey": tukey(groups),
         "children": vs_children(groups),
-    }
+    })
     distance = {}
     for s in COUNTING:
         close = run.accuracy(length, test_set="close")[:, SKILLS.index(s)]
@@ -278,7 +291,8 @@ def statistics_at(run: Run, length: int) -> dict:
             run.accuracy(length, metric="number_step"), SKILLS).items()}
         out["final_gesture_step"] = {s: _summary_of(v) for s, v in _by_skill(
             run.accuracy(length, metric="gesture_step"), SKILLS).items()}
-    out["kept_skills"] = kept_skills(run, length)
+    if curves:
+        out["kept_skills"] = kept_skills(run, length)
     return out
 
 

@@ -21,7 +21,6 @@ returns its metrics; the driver writes exactly the outputs a local run writes.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import NamedTuple
@@ -233,8 +232,8 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
 
     from jcount import analysis, cache, io
     from jcount.cache import digest_of
-    from jcount.metrics import merge_parts, merge_runs
-    from jcount.run import length_programs
+    from jcount.metrics import merge_parts, merge_runs, replace_runs
+    from jcount.run import length_programs, program_stage, search_in_programs, search_run
     ray = connect(cluster)
     n_shards = study_shards(cluster, ray)
     shards = shards_of(seeds, n_shards)
@@ -243,7 +242,7 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
     stage = cfg.main
     missing = [s for s in seeds if not cache.seed_file(cfg, s).exists()]
     pre_its = sum(s.iterations for s in cfg.pretraining)
-    search = bool(stage.refine or stage.lengths_per_program)
+    search = search_in_programs(stage)
     coarse = stage.run_lengths if search else (stage.iterations,)
     total = pre_its * len(missing) + len(seeds) * (sum(coarse) if search else
                                                   sum(stage.run_lengths))
@@ -256,16 +255,14 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
                   lambda key, value: None, bar, on_poll)
         _, pre_metrics = cache.load_pretrained(cfg, seeds)
 
-        def phase(name: str, lengths) -> dict:
+        def phase(name: str, lengths, curves: str | None = None) -> dict:
             """Every program of ``lengths`` (the main stage itself when no search) for
             every shard; the programs' metrics merged as ``_train_lengths`` does."""
             groups = (length_programs(list(lengths), stage.lengths_per_program) if search
                       else [()])
             results, jobs, where = {}, {}, {}
             for i, group in enumerate(groups):
-                sub = (dataclasses.replace(stage, lengths=group, iterations=group[-1],
-                                           refine=0, lengths_per_program=0)
-                       if search else stage)
+                sub = program_stage(stage, group, curves) if search else stage
                 for j, shard in enumerate(shards):
                     folder = _shard_folder(out, cfg, shard)
                     folder.mkdir(parents=True, exist_ok=True)
@@ -292,13 +289,18 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
 
         main = phase("coarse" if search else "main", coarse)
         if search and stage.refine:
-            run = analysis.Run(Path("."), cfg, list(seeds), {stage.name: main}, {})
+            run = search_run(cfg, seeds, main)
             fine = analysis.refine_lengths({L: analysis.mean_counting(run, L)
                                             for L in run.lengths}, stage.refine)
             if fine:
                 bar.total += len(seeds) * sum(fine)
                 bar.refresh()
                 main = merge_parts([main, phase("fine", fine)])
+        if search and stage.search_curves == "chosen":
+            L = analysis.choose_length(search_run(cfg, seeds, main))
+            bar.total += len(seeds) * L
+            bar.refresh()
+            main = replace_runs(main, phase("chosen", [L], "all"), L)
     finally:
         bar.close()
     return pre_metrics, main, lambda: clear_study(out, cfg, seeds, n_shards)

@@ -53,6 +53,9 @@ class NetworkConfig:
         return h * w * self.filters
 
 
+SEARCH_CURVES = ("all", "chosen")
+
+
 @dataclass(frozen=True)
 class StageConfig:
     """One training session: the sub-batches it trains, its length and its rates.
@@ -83,6 +86,14 @@ class StageConfig:
     # optimizer states and test images are in memory together); the programs run one
     # after another, the fine phase's too. 0: every length in one program.
     lengths_per_program: int = 0
+    # Which lengths of a search are evaluated through their training: "all" (every point
+    # of every length, as ``eval_every`` and ``extra_sets_every_point`` ask), or "chosen":
+    # the search evaluates each length at its end only (every test set), then trains the
+    # chosen length (``analysis.choose_length``, over coarse and fine) again, alone and
+    # from the same pre-trained networks, with its full curves; those runs replace its
+    # search runs (they train the same, bit for bit). Nothing the paper's analysis reads
+    # of a length other than the chosen one is lost but its curves.
+    search_curves: str = "all"
     # The puppet-incorrect condition in training (design.md "Beyond the paper"): each
     # sequence of the puppet's sub-batch is, with this probability, one whose puppet
     # skips a ball or points at one twice (``puppet.training_hands``); its words are
@@ -148,6 +159,8 @@ class Config:
             for f in ("refine", "lengths_per_program", "puppet_errors"):
                 if not stage[f]:
                     del stage[f]
+            if stage["search_curves"] == "all":
+                del stage["search_curves"]
         if d["feedback"] != "mix":      # so digests read the same as before "mix" existed
             del d["closed_share"]
         if d["rendering"] == "standard":    # and as before renderings existed
@@ -291,6 +304,11 @@ def _check_stage(where: str, stage: StageConfig, eval_every: int) -> None:
         if stage.refine >= gap:
             _fail(f"{where}.refine", f"must be finer than the coarse lengths' smallest gap "
                                      f"({gap}), got {stage.refine}")
+    if stage.search_curves not in SEARCH_CURVES:
+        _fail(f"{where}.search_curves", f"must be one of {list(SEARCH_CURVES)}, got "
+                                        f"{stage.search_curves!r}")
+    if stage.search_curves != "all" and not stage.lengths:
+        _fail(f"{where}.search_curves", "chooses the curves of a length search: needs lengths")
 
 
 def validate(cfg: Config) -> None:

@@ -67,6 +67,21 @@ def merge_parts(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return out
 
 
+def replace_runs(a: dict[str, np.ndarray], b: dict[str, np.ndarray],
+                 length: int) -> dict[str, np.ndarray]:
+    """``a``'s metrics with its runs of ``length`` (in seed order) replaced by ``b``'s,
+    all of that length and as many, padded to ``a``'s evaluation points (a length
+    search's chosen length, trained again with its curves)."""
+    rows = np.flatnonzero(a["lengths"] == length)
+    if len(rows) != len(b["lengths"]) or (b["lengths"] != length).any():
+        raise ValueError(f"replace_runs: b is not a's {len(rows)} runs of length {length}")
+    padded = merge_runs(a, b)              # b padded to a's points and iterations
+    out = {k: v.copy() for k, v in a.items()}
+    for k in ("accuracy", "loss", "skills"):
+        out[k][rows] = padded[k][len(a["lengths"]):]
+    return out
+
+
 def merge_runs(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The metrics of one stage's runs ``a`` and, after them, ``b``'s (no longer than
     ``a``'s longest: padded to its evaluation points and iterations with NaN, -1)."""

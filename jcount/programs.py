@@ -93,7 +93,8 @@ def make_chunk(cfg: Config, stage: StageConfig, encoder: str = "local",
                  eval_every=cfg.eval_every, train_batches=cfg.train_batches,
                  feedback=cfg.feedback, optimizer=cfg.optimizer, momentum=cfg.momentum)
     stage = dataclasses.replace(stage, name="", iterations=cfg.eval_every, eta_num=0.0,
-                                eta_gest=0.0, lengths=())
+                                eta_gest=0.0, lengths=(), refine=0, lengths_per_program=0,
+                                search_curves="all", extra_sets_every_point=False)
     return _make_chunk(cfg, stage, encoder, batch, frozenset(traced))
 
 

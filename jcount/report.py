@@ -159,23 +159,31 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     step = "final_number_step" in at
     per_step = lambda s: ([_pct(at["final_number_step"][s]["mean"]),
                            _pct(at["final_gesture_step"][s]["mean"])] if step else [])
-    rows = [[LABELS[s], f"{_pct(at['middle'][s]['mean'])} ± {_pct(at['middle'][s]['ci95'])}",
+    curves = "middle" in at        # else evaluated at its end only (``search_curves``)
+    middle = lambda s: ([f"{_pct(at['middle'][s]['mean'])} ± {_pct(at['middle'][s]['ci95'])}"]
+                        if curves else [])
+    rows = [[LABELS[s], *middle(s),
              f"{_pct(at['final'][s]['mean'])} ± {_pct(at['final'][s]['ci95'])}",
              _pct(at["final_gesture"][s]["mean"]), *per_step(s)] for s in COUNTING]
-    rows += [[f"{s} (skill {SKILLS.index(s) + 1})", "",
+    rows += [[f"{s} (skill {SKILLS.index(s) + 1})", *([""] if curves else []),
               _pct(at["final"][s]["mean"]), _pct(at["final_gesture"][s]["mean"]),
               *per_step(s)]
              for s in ("do_nothing", "pointing", "recitation")]
-    lines += _table(["condition", f"number at {at['middle_iteration']}",
-                     f"number at {L}", f"gesture at {L}"]
+    lines += _table(["condition"] + ([f"number at {at['middle_iteration']}"] if curves
+                                     else [])
+                    + [f"number at {L}", f"gesture at {L}"]
                     + ([f"number per step at {L}", f"gesture per step at {L}"] if step
                        else []), rows)
     lines += ["", "Per sequence: all 15 steps right; per step: the fraction of the steps "
                   "right (a Keras `accuracy`)." if step else ""]
-    lines += ["", "### Skills 1-3 through the main training (paper: close to 100 %)", ""]
-    rows = [[name, _pct(v["start"]), _pct(v["end"]), f"{_pct(v['lowest'])} at "
-             f"{v['lowest_at']}"] for name, v in at["kept_skills"].items()]
-    lines += _table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)"], rows)
+    if curves:
+        lines += ["", "### Skills 1-3 through the main training (paper: close to 100 %)", ""]
+        rows = [[name, _pct(v["start"]), _pct(v["end"]), f"{_pct(v['lowest'])} at "
+                 f"{v['lowest_at']}"] for name, v in at["kept_skills"].items()]
+        lines += _table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)"], rows)
+    else:
+        lines += ["", f"(L = {L} was evaluated at its end only: the search keeps the chosen "
+                      f"length's curves alone, `search_curves = \"chosen\"`.)"]
     a = at["anova"]
     lines += ["", "### Statistics", ""]
     rows = [["one-way ANOVA over skills 4-6",
@@ -286,9 +294,13 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
                 f"it next to the closest: {search['fine']}" if search["fine"] else
                 "no fine lengths (no neighbour of the closest coarse length brackets it)"
                 if search["refine"] else "no fine phase")
+        again = (" Each length was evaluated at its end only; the chosen one was then "
+                 "trained again, alone, from the same pre-trained networks, with its curves "
+                 "(`search_curves = \"chosen\"`: it trains the same, bit for bit)."
+                 if cfg.main.search_curves == "chosen" else "")
         lines += ["", f"The search: coarse {search['coarse']}; {fine}. The chosen L is the "
                       f"one of all these closest to the children's "
-                      f"{_pct(studies.CHILDREN_MEAN)}."]
+                      f"{_pct(studies.CHILDREN_MEAN)}.{again}"]
     lines += [""] + _section(run, study, at, paper)
     # the chosen length in full, and the longest (the paper's other L): the others' numbers
     # are in summary.json's statistics

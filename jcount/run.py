@@ -28,7 +28,7 @@ from jcount.config import Config, StageConfig
 from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_metrics,
                           write_summary)
 from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
-from jcount.metrics import merge_parts, select
+from jcount.metrics import merge_parts, replace_runs, select
 from jcount.skills import COUNTING, SKILLS
 from jcount.training import RunInterrupted, clock_summary, run_stages
 
@@ -99,7 +99,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
     check_out_dir(out, cfg, seeds, resume)
     ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
     # a length search in programs keeps one checkpoint per program (``_train_lengths``)
-    in_programs = bool(cfg.main.refine or cfg.main.lengths_per_program)
+    in_programs = search_in_programs(cfg.main)
     ckpt = (read_checkpoint(ckpt_path, digest, study_runs(cfg.main, seeds), cfg, (cfg.main,))
             if resume and not in_programs and ckpt_path.exists() else None)
     try:
@@ -180,15 +180,37 @@ def length_programs(lengths, per_program: int) -> list[tuple[int, ...]]:
     return [tuple(lengths[i:i + k]) for i in range(0, len(lengths), k)]
 
 
+def search_in_programs(stage: StageConfig) -> bool:
+    """Whether ``stage`` is a length search run program by program (``_length_search``):
+    split, refined or with its chosen length trained again; else one program."""
+    return bool(stage.refine or stage.lengths_per_program or stage.search_curves != "all")
+
+
+def program_stage(stage: StageConfig, lengths, curves: str | None = None) -> StageConfig:
+    """The main stage of one program of a length search: ``lengths`` (each seed at
+    each), as long as the longest. ``curves``: its ``search_curves`` in place of the
+    search's ("all" for the chosen length's second training)."""
+    return dataclasses.replace(stage, lengths=tuple(lengths), iterations=lengths[-1],
+                               refine=0, lengths_per_program=0,
+                               search_curves=curves or stage.search_curves)
+
+
+def search_run(cfg: Config, seeds, main: dict[str, np.ndarray]) -> analysis.Run:
+    """A search's main-stage metrics so far as a ``Run`` (for its choices)."""
+    return analysis.Run(Path("."), cfg, list(seeds), {cfg.main.name: main}, {})
+
+
 def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, phase: str,
                    lengths, *, resume: bool, progress: bool, stop_after: int | None,
-                   done: list, clock: dict | None = None) -> dict[str, np.ndarray]:
+                   done: list, clock: dict | None = None,
+                   curves: str | None = None) -> dict[str, np.ndarray]:
     """The main training's runs of ``lengths`` (every seed at each), as programs of
     ``main.lengths_per_program`` lengths run one after another (memory: a program holds
     its runs' networks, optimizer states and test images). Each program's metrics are
     kept (``part-PHASE<i>.npz`` beside the checkpoint) when it ends, so a kill loses at
     most the program it was in; a resume skips the kept ones. ``done[0]``: chunks run so
-    far in this call (``stop_after`` counts over all programs)."""
+    far in this call (``stop_after`` counts over all programs). ``curves``: the
+    programs' ``search_curves`` (``program_stage``)."""
     stage = cfg.main
     folder = ckpt_path.parent
     count = lambda n: done.__setitem__(0, done[0] + 1)
@@ -199,8 +221,7 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
             parts.append(load_npz(part, "kept length-search metrics",
                                   "delete the run's cache folder to search again"))
             continue
-        sub = dataclasses.replace(stage, lengths=group, iterations=group[-1], refine=0,
-                                  lengths_per_program=0)
+        sub = program_stage(stage, group, curves)
         sub_digest = digest_of(digest, phase, group)
         sub_ckpt = folder / f"checkpoint-{phase}{i}.npz"
         ckpt = (read_checkpoint(sub_ckpt, sub_digest, study_runs(sub, seeds), cfg, (sub,))
@@ -222,8 +243,9 @@ def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
     """A length search in programs of ``lengths_per_program`` lengths, coarse then fine
     where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
     coarse means; they train from the same pre-trained networks, on the same training and
-    test sets, as they would inside one program). Returns the main stage's metrics of
-    every run (``merge_parts``)."""
+    test sets, as they would inside one program), then, with ``search_curves =
+    "chosen"``, the chosen length again with its curves. Returns the main stage's metrics
+    of every run (``merge_parts``; the chosen length's runs replaced: ``replace_runs``)."""
     stage = cfg.main
     if not resume:
         for f in _search_files(ckpt_path):
@@ -231,20 +253,27 @@ def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
     done = [0]
     kw = dict(resume=resume, progress=progress, stop_after=stop_after, done=done,
               clock=clock)
-    coarse = _train_lengths(cfg, seeds, params, ckpt_path, digest, "coarse", stage.lengths,
-                            **kw)
-    if not stage.refine:
-        return coarse
-    run = analysis.Run(Path("."), cfg, list(seeds), {stage.name: coarse}, {})
-    fine = analysis.refine_lengths({L: analysis.mean_counting(run, L) for L in run.lengths},
-                                   stage.refine)
-    if progress:
-        what = fine if fine else "none (no neighbour of the closest brackets 70 %)"
-        print(f"length search: coarse {list(stage.lengths)}, fine {what}", file=sys.stderr)
-    if not fine:
-        return coarse
-    return merge_parts([coarse, _train_lengths(cfg, seeds, params, ckpt_path, digest,
-                                               "fine", fine, **kw)])
+    main = _train_lengths(cfg, seeds, params, ckpt_path, digest, "coarse", stage.lengths,
+                          **kw)
+    if stage.refine:
+        run = search_run(cfg, seeds, main)
+        fine = analysis.refine_lengths({L: analysis.mean_counting(run, L)
+                                        for L in run.lengths}, stage.refine)
+        if progress:
+            what = fine if fine else "none (no neighbour of the closest brackets 70 %)"
+            print(f"length search: coarse {list(stage.lengths)}, fine {what}",
+                  file=sys.stderr)
+        if fine:
+            main = merge_parts([main, _train_lengths(cfg, seeds, params, ckpt_path, digest,
+                                                     "fine", fine, **kw)])
+    if stage.search_curves == "chosen":
+        L = analysis.choose_length(search_run(cfg, seeds, main))
+        if progress:
+            print(f"length search: chosen L = {L}; training it again with its curves",
+                  file=sys.stderr)
+        main = replace_runs(main, _train_lengths(cfg, seeds, params, ckpt_path, digest,
+                                                 "chosen", [L], curves="all", **kw), L)
+    return main
 
 
 def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:

@@ -71,6 +71,8 @@ def figures(run: Run, st: dict, out: Path) -> list[str]:
 
     for L in st["lengths"]:
         at = st["by_length"][str(L)]
+        if "middle" not in at:         # evaluated at its end only (``search_curves``)
+            continue
         fig, axes = plt.subplots(1, 4, figsize=(17, 3.8),
                                  gridspec_kw={"width_ratios": [2.2, 1, 1, 2.2]})
         _curves(run, L, "number", ax=axes[0], title="(a) number accuracy")

@@ -89,7 +89,10 @@ def _progress(total: int, desc: str, enabled: bool, initial: int = 0):
 
 def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     """The bar's note: current accuracies (standard test set, mean over seeds) of the
-    skills the stage is learning: pointing's gesture, recitation's and counting's number."""
+    skills the stage is learning: pointing's gesture, recitation's and counting's number;
+    none where no run was evaluated (a search's points between its lengths' ends)."""
+    if np.isnan(acc[:, 0]).all():
+        return ""
     mean = lambda skill, metric: float(np.nanmean(select(acc, skill=skill, metric=metric)))
     parts = [f"point {mean('pointing', 'gesture'):.2f}"]
     if stage.train_number:
@@ -107,13 +110,17 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
                     clock: dict | None = None) -> None:
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
-    every point if the stage asks, else at each run's last point. ``images``: the
-    stage's rendered test sets, filled as each is first needed."""
+    every point if the stage asks, else at each run's last point. A search that keeps
+    the chosen length's curves alone (``search_curves = "chosen"``) evaluates each run
+    at its last point only, every set. ``images``: the stage's rendered test sets,
+    filled as each is first needed."""
     it = point * eval_every
     active = it <= m["lengths"]
     last = it == m["lengths"]
+    ends_only = stage.search_curves == "chosen"
     for ti, name in enumerate(TEST_SETS):
-        mask = active if (ti == 0 or stage.extra_sets_every_point) else last
+        every = not ends_only and (ti == 0 or stage.extra_sets_every_point)
+        mask = active if every else last
         if mask.any():
             if name not in images:
                 with timed(clock, "render", render_tests()):
@@ -247,7 +254,9 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                                          Checkpoint(si, c + 1, params, metrics, opt_state))
                     last_write = time.perf_counter()
                 bar.update(cfg.eval_every)
-                bar.set_postfix_str(_accuracy_note(m["accuracy"][:, c + 1], stage))
+                note = _accuracy_note(m["accuracy"][:, c + 1], stage)
+                if note:
+                    bar.set_postfix_str(note)
                 if on_chunk is not None:
                     on_chunk(cfg.eval_every)
                 chunks_run += 1

@@ -98,11 +98,13 @@ def test_a_sweep_through_ray_equals_it_in_process(cluster, in_process, tmp_path)
 
 
 def test_a_study_in_shards_equals_the_one_process_study(cluster, cache, tmp_path):
-    """Study 3's length search in programs (one length each): 2 shards x 2 programs,
-    the pre-training in 2 shards too; the seeds and runs put back in one order. (Two
-    seeds, so that each worker's program is a shape the one process also compiles.)"""
+    """Study 3's length search in programs (one length each), keeping the chosen
+    length's curves alone: 2 shards x (2 programs, then the chosen length again), the
+    pre-training in 2 shards too; the seeds and runs put back in one order. (Two seeds,
+    so that each worker's program is a shape the one process also compiles.)"""
     cfg = tiny()
-    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1))
+    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1,
+                                                            search_curves="chosen"))
     os.environ["JCOUNT_CACHE"] = str(tmp_path / "one")  # this process's cache, not the
     try:                                                  # workers': both pre-train
         one = run.run_study(cfg, [0, 1], tmp_path / "one", progress=False)

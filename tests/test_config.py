@@ -23,7 +23,7 @@ def test_defaults_are_the_papers_table_1():
         "do_nothing", "pointing", "recitation", "count_point")
     s3 = studies.study_config(3, "paper").main
     assert s3.n_sub_batches == 4 and s3.schedule == ((0.4, 0.0, 0.6), (0.81, 0.09, 0.10))
-    assert s3.extra_sets_every_point
+    assert s3.extra_sets_every_point and s3.search_curves == "chosen"
 
 
 def test_pretraining_is_shared_by_the_studies():
@@ -128,6 +128,16 @@ def test_length_search_is_validated():
         dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=0))
     with pytest.raises(JcountError, match=r"lengths_per_program: must be in 0\.\."):
         dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=-1))
+    with pytest.raises(JcountError, match=r"search_curves: must be one of \['all', "
+                                          r"'chosen'\], got 'some'"):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="some"))
+    with pytest.raises(JcountError, match="search_curves: chooses the curves of a length "
+                                          "search: needs lengths"):
+        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=0,
+                                                          lengths_per_program=0))
+    plain = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="all"))
+    assert "search_curves" not in plain.to_dict()["main"]    # digests as before the field
+    assert cfg.to_dict()["main"]["search_curves"] == "chosen"
     # a stage without a length search writes no `lengths` (nor `refine`), so the digests
     # that key the cached pre-trained networks are what they were before the fields existed
     fields = {"lengths", "refine", "lengths_per_program"}

@@ -22,7 +22,7 @@ def tiny(study=3, lengths=(2, 4), main=4, **net):
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
     shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
     stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0,
-                                lengths_per_program=0)
+                                lengths_per_program=0, search_curves="all")
     if stage.schedule is not None:
         stage = dataclasses.replace(stage, lengths=lengths)
     return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
@@ -368,3 +368,44 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     for key in ("main/accuracy", "main/skills"):
         np.testing.assert_array_equal(split[key], m[key][order], err_msg=key)
     np.testing.assert_allclose(split["main/loss"], m["main/loss"][order], rtol=1e-6)
+
+
+def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_path):
+    """``search_curves = "chosen"``: each length evaluated at its end only, then the chosen
+    length trained again with its curves. Its runs equal the plain search's (every point,
+    every set); the other length's equal it at its end and are NaN before; a kill in the
+    second training of the chosen length resumes to the same metrics; the report and the
+    statistics give the other length its end alone."""
+    from jcount import analysis
+    plain = _metrics(study[0])
+    chosen = analysis.choose_length(analysis.load_run(study[0]))
+    cfg = tiny()
+    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="chosen"))
+    with pytest.raises(training.RunInterrupted):    # the search is 2 chunks, then the chosen
+        run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=3)
+    ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
+    assert "part-coarse0.npz" in [f.name for f in run._search_files(ckpt)]
+    summary = run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+    m = _metrics(tmp_path)
+    assert m["main/lengths"].tolist() == plain["main/lengths"].tolist() == [2, 4, 2, 4]
+    assert m["main/iterations"].tolist() == plain["main/iterations"].tolist()
+    mine = np.flatnonzero(m["main/lengths"] == chosen)
+    other = np.flatnonzero(m["main/lengths"] != chosen)
+    np.testing.assert_array_equal(m["main/accuracy"][mine], plain["main/accuracy"][mine])
+    end = 2 // 2 if chosen == 4 else 4 // 2                  # the other length's last point
+    np.testing.assert_array_equal(m["main/accuracy"][other, end],
+                                  plain["main/accuracy"][other, end])
+    assert np.isnan(np.delete(m["main/accuracy"][other], end, axis=1)).all()
+    np.testing.assert_array_equal(m["main/skills"], plain["main/skills"])
+    np.testing.assert_allclose(m["main/loss"], plain["main/loss"], rtol=1e-6)
+    st = summary["statistics"]
+    assert st["chosen_length"] == chosen
+    assert st["mean_counting_by_length"] == json.loads(
+        (study[0] / "summary.json").read_text())["statistics"]["mean_counting_by_length"]
+    full = analysis.study_statistics(analysis.load_run(tmp_path))["by_length"]
+    L_other = 6 - chosen
+    assert "middle" in full[str(chosen)] and "kept_skills" in full[str(chosen)]
+    assert "middle" not in full[str(L_other)] and "kept_skills" not in full[str(L_other)]
+    same = lambda d: json.dumps(d, sort_keys=True)        # (NaN p of a tiny run)
+    assert same(full[str(L_other)]["distance"]) == same(analysis.study_statistics(
+        analysis.load_run(study[0]))["by_length"][str(L_other)]["distance"])
