@@ -62,9 +62,9 @@ def measure(n_seeds: int, iterations: int, repeats: int) -> dict:
     seeds = list(range(n_seeds))
     big = 10 * iterations * (repeats + 2)         # no run stops inside the timed chunks
     alone = dataclasses.replace(paper.main, iterations=big, lengths=(), refine=0,
-                                lengths_per_program=0)
+                                lengths_per_program=0, search_curves="all")
     search = dataclasses.replace(paper.main, iterations=2 * big, lengths=(big, 2 * big),
-                                 refine=0, lengths_per_program=0)
+                                 refine=0, lengths_per_program=0, search_curves="all")
     cfg = dataclasses.replace(paper, eval_every=iterations, main=alone)
     cases = {"alone": (alone, seeds), "search of two lengths":
              (search, [s for s in seeds for _ in range(2)]),

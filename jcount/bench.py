@@ -185,9 +185,11 @@ def protocol_projection(many: int, iterations: int, evaluation_s: float) -> dict
     """The whole paper (``jcount paper``) at the paper's scale with ``many`` seeds,
     projected from measured rates: each stage's chunk timed at its own batch (the
     pre-trainings, the three studies' main trainings), times its seed-iterations (Study
-    3: the coarse lengths' sum; its fine phase, at most 4 more lengths, not counted),
-    plus one evaluation of ``many`` seeds (``evaluation_s``, one test set) per point and
-    test set evaluated. Compiles, rendering and writing not counted."""
+    3: the coarse lengths' sum; its fine phase, at most 4 more lengths, not counted;
+    with ``search_curves = "chosen"`` the chosen length again, counted as the longest,
+    the most it can be), plus one evaluation of ``many`` seeds (``evaluation_s``, one
+    test set) per point and test set evaluated. Compiles, rendering and writing not
+    counted."""
     pre = studies.pretraining_config("paper")
     stages, total = {}, {"training": 0.0, "evaluation": 0.0}
     work = [(s.name, pre, s, [s.iterations]) for s in pre.pretraining]
@@ -197,13 +199,19 @@ def protocol_projection(many: int, iterations: int, evaluation_s: float) -> dict
                      [cfg.main.iterations]))
     for name, cfg, stage, lengths in work:
         short = dataclasses.replace(stage, iterations=iterations, lengths=(), refine=0,
-                                    lengths_per_program=0)
-        timing = dataclasses.replace(cfg, eval_every=iterations)
+                                    lengths_per_program=0, search_curves="all")
+        # (the stage alone: the study's lengths need not be multiples of the chunk)
+        timing = dataclasses.replace(cfg, eval_every=iterations, pretraining=(), main=short)
         rate = many * iterations / _time_chunk(timing, short, many, "local", repeats=3)[1]
-        seed_its = sum(lengths) * many
         sets = lambda L: (3 * (L // cfg.eval_every + 1) if stage.extra_sets_every_point
                           else L // cfg.eval_every + 1 + 2)
-        evals = sum(sets(L) for L in lengths)          # of all ``many`` seeds at once
+        if stage.search_curves == "chosen":            # the ends, then the chosen again
+            again = max(lengths)
+            seed_its = (sum(lengths) + again) * many
+            evals = 3 * len(lengths) + sets(again)
+        else:
+            seed_its = sum(lengths) * many
+            evals = sum(sets(L) for L in lengths)      # of all ``many`` seeds at once
         train_s, eval_s = seed_its / rate, evals * evaluation_s
         stages[name] = {"lengths": lengths, "batch": stage.n_sub_batches * 10,
                         "seed_it_per_s": round(rate, 2), "training_s": round(train_s),
@@ -265,7 +273,8 @@ def format_table(result: dict) -> str:
         lines.append(f"projected whole paper (jcount paper), {q['seeds']} seeds: training "
                      f"{q['training'] / 60:.0f} min + evaluation {q['evaluation'] / 60:.0f} "
                      f"min = {q['seconds'] / 60:.0f} min ({parts}; Study 3's coarse lengths "
-                     f"only; compiles and start-up not counted)")
+                     f"and its chosen one again, counted as the longest; compiles and "
+                     f"start-up not counted)")
         measured = measured_paper()
         if measured:
             lines.append("measured (results/paper/paper.json): " + ", ".join(

@@ -139,8 +139,9 @@ def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scen
     to the program and stay as they are (losses NaN, skills -1). The program held a
     conditional around the training step before (one per run and iteration); a run of
     Study 3's search (60 runs) then trained at half the speed of a run alone (30 runs),
-    with the conditional once per chunk at 1/1.45 of it, and 60 runs without any at
-    1/1.31 (``experiments/search_cost.py``, on a busy machine: ratios of one run).
+    with the conditional once per chunk at 1/1.45 of it (on a busy machine); without
+    any, 60 runs cost what 30 do per run (``experiments/search_cost.py``,
+    results/evidence/search-cost.json).
     Returns (params, opt_state, losses [R, n, 2], skills [R, n, n_sub]), the last two
     as numpy."""
     lengths = np.asarray(lengths)

@@ -1,0 +1,20 @@
+"""``jcount bench``'s projection of the whole paper: its counting of the protocol's work,
+by hand, with every chunk timed at one made-up rate (no program runs)."""
+from jcount import bench
+
+
+def test_the_paper_projection_counts_the_protocol(monkeypatch):
+    many, its, rate = 30, 4, 100.0            # every stage at 100 seed-iterations a second
+    monkeypatch.setattr(bench, "_time_chunk", lambda cfg, stage, n, path, repeats:
+                        (0.0, n * its / rate))
+    q = bench.protocol_projection(many, its, evaluation_s=2.0)
+    s = q["stages"]
+    # (iterations x 30 seeds / 100) s; evaluations: every 50th iteration and 0, plus close
+    # and far at the end; Study 3: the 8 coarse lengths (9000 iterations in all) and its
+    # chosen length again (counted as the longest, 2000), each length's end on all three
+    # sets, then the chosen one's 41 points on all three
+    assert {k: (v["training_s"], v["evaluations"]) for k, v in s.items()} == {
+        "gesture_pretraining": (600, 43), "recitation_pretraining": (300, 23),
+        "study1": (600, 43), "study2": (600, 43), "study3": (3300, 3 * 8 + 3 * 41)}
+    assert q["training"] == 5400 and q["evaluation"] == 2 * 299
+    assert q["seconds"] == 5400 + 598
