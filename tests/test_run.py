@@ -409,3 +409,10 @@ def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_pat
     same = lambda d: json.dumps(d, sort_keys=True)        # (NaN p of a tiny run)
     assert same(full[str(L_other)]["distance"]) == same(analysis.study_statistics(
         analysis.load_run(study[0]))["by_length"][str(L_other)]["distance"])
+    from jcount import report
+    text = "\n".join(report._section(analysis.load_run(tmp_path), 3, full[str(L_other)], {}))
+    assert f"L = {L_other} was evaluated at its end only" in text
+    assert "Skills 1-3 through" not in text
+    report.write_report(tmp_path)
+    assert (tmp_path / "figures" / f"accuracy_L{chosen}.png").exists()
+    assert not (tmp_path / "figures" / f"accuracy_L{L_other}.png").exists()
