@@ -277,16 +277,21 @@ def format_table(result: dict) -> str:
                      f"start-up not counted)")
         measured = measured_paper()
         if measured:
-            lines.append("measured (results/paper/paper.json): " + ", ".join(
+            lines.append(f"measured ({MEASURED_PAPER}): " + ", ".join(
                 f"{k} {v / 60:.1f} min" for k, v in measured.items())
                 + f", total {sum(measured.values()) / 60:.1f} min")
     return "\n".join(lines)
 
 
-def measured_paper(path: str = "results/paper/paper.json") -> dict:
-    """The wall time per stage of the last ``jcount paper`` in ``path``, if any."""
+# the committed timed ``jcount paper --seeds 30`` (its README says how it was run)
+MEASURED_PAPER = "results/bench/paper_e2e/paper.json"
+
+
+def measured_paper(path: str | None = None) -> dict:
+    """The wall time per stage of the timed ``jcount paper`` in ``path`` (default
+    ``MEASURED_PAPER``), if any."""
     from pathlib import Path
-    p = Path(path)
+    p = Path(path or MEASURED_PAPER)
     return json.loads(p.read_text()).get("wall_s", {}) if p.exists() else {}
 
 

@@ -18,3 +18,19 @@ def test_the_paper_projection_counts_the_protocol(monkeypatch):
         "study1": (600, 43), "study2": (600, 43), "study3": (3300, 3 * 8 + 3 * 41)}
     assert q["training"] == 5400 and q["evaluation"] == 2 * 299
     assert q["seconds"] == 5400 + 598
+
+
+
+def test_the_table_shows_the_timed_paper_beside_the_projection(tmp_path, monkeypatch):
+    import json
+    from pathlib import Path
+    result = json.loads((Path(__file__).parents[1] / "results/bench/paper/bench.json")
+                        .read_text())               # a committed bench, projection included
+    timed = tmp_path / "paper.json"
+    timed.write_text('{"wall_s": {"pretraining": 900, "study1": 60, "study3": 3000}}')
+    monkeypatch.setattr(bench, "MEASURED_PAPER", str(timed))
+    assert (f"measured ({timed}): pretraining 15.0 min, study1 1.0 min, study3 50.0 min, "
+            "total 66.0 min") in bench.format_table(result)
+    monkeypatch.setattr(bench, "MEASURED_PAPER", str(tmp_path / "none.json"))
+    table = bench.format_table(result)
+    assert "projected whole paper" in table and "measured" not in table
