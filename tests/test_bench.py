@@ -1,5 +1,9 @@
 """``jcount bench``'s projection of the whole paper: its counting of the protocol's work,
-by hand, with every chunk timed at one made-up rate (no program runs)."""
+by hand, with every chunk timed at one made-up rate (no program runs); and its table
+beside the timed ``jcount paper``."""
+import json
+from pathlib import Path
+
 from jcount import bench
 
 
@@ -20,10 +24,7 @@ def test_the_paper_projection_counts_the_protocol(monkeypatch):
     assert q["seconds"] == 5400 + 598
 
 
-
 def test_the_table_shows_the_timed_paper_beside_the_projection(tmp_path, monkeypatch):
-    import json
-    from pathlib import Path
     result = json.loads((Path(__file__).parents[1] / "results/bench/paper/bench.json")
                         .read_text())               # a committed bench, projection included
     timed = tmp_path / "paper.json"
