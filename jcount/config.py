@@ -39,6 +39,12 @@ class NetworkConfig:
     conv_activation: str = "relu"
     hidden3_activation: str = "tanh"
     hidden4_activation: str = "sigmoid"
+    # Every conv filter's bias at initialisation (SPEC 5a: the initialisation is a
+    # calibration knob). 0.0 is Keras' zeros; a negative value starts the camera noise of
+    # the black background below the ReLU, so Hidden 3's 8778 inputs start near zero
+    # (../shared/evidence/hidden3-collapse.md). Read only by ``network.init_params``:
+    # no compiled program depends on it.
+    conv_bias_init: float = 0.0
 
     def conv_shape(self) -> tuple[int, int]:
         """Spatial size after the valid convolution."""
@@ -165,6 +171,8 @@ class Config:
             del d["closed_share"]
         if d["rendering"] == "standard":    # and as before renderings existed
             del d["rendering"]
+        if d["network"]["conv_bias_init"] == 0:     # and before the conv biases' knob
+            del d["network"]["conv_bias_init"]
         return d
 
     def pretraining_key(self) -> str:
@@ -230,6 +238,10 @@ def _check_network(net: NetworkConfig) -> None:
     _check_int("network.hidden4", net.hidden4, 1, 100_000)
     for name in ("conv_activation", "hidden3_activation", "hidden4_activation"):
         _check_choice(f"network.{name}", getattr(net, name), ACTIVATIONS)
+    b = net.conv_bias_init
+    if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
+            or abs(b) > 10:
+        _fail("network.conv_bias_init", f"must be a finite number in -10..10, got {b!r}")
     if min(net.pooled_shape()) < 1:
         _fail("network.pool", f"pool {net.pool} leaves no pixels after a "
                               f"{net.kernel} x {net.kernel} convolution")

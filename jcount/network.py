@@ -66,9 +66,16 @@ def activate(spec, z: jax.Array) -> jax.Array:
 
 
 def shape_only(net: NetworkConfig) -> NetworkConfig:
-    """``net`` with the default activations: what its parameters' shapes depend on."""
+    """``net`` with the default activations: what its parameters' shapes (and their
+    initialisation) depend on."""
     return dataclasses.replace(net, **{f.name: f.default for f in dataclasses.fields(net)
                                        if f.name.endswith("_activation")})
+
+
+def computed(net: NetworkConfig) -> NetworkConfig:
+    """``net`` without what only its initialisation reads: what a compiled program of it
+    depends on."""
+    return dataclasses.replace(net, conv_bias_init=0.0)
 
 
 def with_activations(net: NetworkConfig, codes: jax.Array) -> NetworkConfig:
@@ -84,7 +91,8 @@ def _glorot(key: jax.Array, shape: tuple[int, ...], fan_in: int, fan_out: int) -
 
 
 def init_params(key: jax.Array, net: NetworkConfig) -> Params:
-    """Glorot-uniform weights from ``key``, zero biases (design.md "The network")."""
+    """Glorot-uniform weights from ``key``; zero biases but the conv layer's, which start
+    at ``net.conv_bias_init`` (design.md "The network")."""
     k = net.kernel
     flat = net.flat_size()
     keys = dict(zip(("conv", "hidden3", "hidden4", "context", "number", "gesture"),
@@ -92,7 +100,7 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
     z = lambda n: jnp.zeros((n,), jnp.float32)
     return {
         "conv": {"w": _glorot(keys["conv"], (k, k, 1, net.filters), k * k, k * k * net.filters),
-                 "b": z(net.filters)},
+                 "b": jnp.full((net.filters,), net.conv_bias_init, jnp.float32)},
         "hidden3": {"w": _glorot(keys["hidden3"], (flat, net.hidden3), flat, net.hidden3),
                     "b": z(net.hidden3)},
         "hidden4": {"w": _glorot(keys["hidden4"], (net.hidden3 + N_TRIGGERS, net.hidden4),

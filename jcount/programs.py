@@ -79,6 +79,7 @@ def _run_network(net, knobs: Knobs, traced):
 
 
 def _program_network(net, traced):
+    net = network.computed(net)
     return network.shape_only(net) if "activations" in traced else net
 
 

@@ -41,6 +41,14 @@ _RECITES = np.array([0, 0, 1, 0, 0, 0], bool)    # number target: recite 1..10
 _PUPPET = np.array([0, 0, 0, 0, 0, 1], bool)     # the puppet's hand is in the image too
 
 
+def own_and_puppet_hands() -> tuple[str, ...]:
+    """The skills whose sequences can show the own hand (a pointing gesture target) and
+    the puppet's at once. None today: the puppet's own target is base. The fast encoders'
+    teacher-forced path has no two-hand frames, so it refuses any such skill
+    (``encoders.unroll``)."""
+    return tuple(SKILLS[i] for i in np.flatnonzero(_POINTS & _PUPPET))
+
+
 def skill_id(name: str) -> int:
     """The id of a skill by its name (``SKILLS``) or its number in the paper ("1".."6")."""
     if isinstance(name, str) and name.isdigit() and 1 <= int(name) <= len(SKILLS):

@@ -39,6 +39,29 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     assert not np.array_equal(np.asarray(closed.hand), hand)
 
 
+def test_teacher_forced_fast_paths_refuse_a_pointing_puppet(scene, monkeypatch):
+    """Their frame table has no two-hand frames under teacher forcing: were a puppet
+    sequence to point, its own hand would be dropped. Make it point: they refuse, and
+    the plain path shows both hands."""
+    from jcount import skills
+    assert skills.own_and_puppet_hands() == ()
+    monkeypatch.setattr(skills, "_POINTS", skills._POINTS | skills._PUPPET)
+    assert skills.own_and_puppet_hands() == ("puppet",)
+    batch = _batch(skills=(SKILLS.index("puppet"),))
+    seqs = learning.sequences(batch)
+    params = network.init_params(jax.random.key(3), SMALL)
+    balls = learning.ball_images(scene, batch.layouts)
+    for path in ("local", "variants"):
+        with pytest.raises(ValueError, match="puppet"):
+            encoders.unroll(params, SMALL, scene, balls, seqs, encoder=path,
+                            feedback="teacher")
+    out = encoders.unroll(params, SMALL, scene, balls, seqs, encoder="plain",
+                          feedback="teacher")
+    both = (np.asarray(out.hand) != render.NO_HAND) & (
+        np.asarray(seqs.targets.puppet_hand) != render.NO_HAND)
+    assert both.any()
+
+
 @pytest.mark.parametrize("path", ["local", "variants"])
 def test_teacher_forced_fast_paths_equal_plain(scene, path):
     params = _lively(network.init_params(jax.random.key(5), SMALL))
@@ -134,36 +157,66 @@ def test_range_targets_span_each_joint():
 
 def test_adam_steps_by_hand(scene):
     """Two Keras Adam steps per loss: m, v, and alpha_t = eta sqrt(1 - b2^t) / (1 - b1^t),
-    step m / (sqrt(v) + eps), the number and gesture losses with states of their own."""
-    params = _lively(network.init_params(jax.random.key(9), SMALL))
+    step m / (sqrt(v) + eps), the number and gesture losses with states of their own.
+
+    Tolerances, from float32 (u = 2^-24):
+    - The gradient the step used, recovered from its m, against ``jax.grad`` of the same
+      loss, compiled too: the same float32 computation up to XLA's order of summation. A
+      sum of n terms taken in another order moves by about sqrt(n) u of its terms'
+      absolute sum (Higham's statistical bound); the longest sum here (a conv bias: 20
+      sequences x 15 steps x 5016 cells, n = 1.5e6) gives 7e-5, and we allow 4x that of
+      each leaf's largest gradient (the initial network has no large cancellations).
+      Not the "lively" closed-loop network of the other tests: its recurrence x10 and
+      closed loop amplify a one-ulp difference of the forward pass some 10^4-fold (the
+      gesture outputs of an uncompiled and a compiled pass differ by 2.4e-3), so two
+      correct gradients of it differ by 1 %, a property of that network, not of Adam.
+    - v from the used gradient: three float32 roundings of non-negative terms, 4u; and
+      the used gradient is only as good as m's rounding, 2u (|m_t| + b1 |m_t-1|) / (1 -
+      b1), which enters both checks.
+    - The new parameters from m and v: about eight float32 operations, each within u of
+      its result, so 16u of |p| + |the step| elementwise; and alpha_t's 1 - b^t, whose
+      b^t is rounded to u b^t before the subtraction cancels it (b2 = 0.999: 1 - b2^2 is
+      only good to u b2^2 / (1 - b2^2) = 500u), so each step's term also gets that much
+      relative error: u (b1^t / (1 - b1^t) + b2^t / (2 (1 - b2^t))). The constants are
+      the float32 values the step computes with (Python's 1 - b rounded, for the moments'
+      1 - b)."""
+    u = 2.0 ** -24
+    params = network.init_params(jax.random.key(9), SMALL)
     batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
     rates = {"number": 0.01, "gesture": 0.003}
     etas = jnp.asarray([rates["number"], rates["gesture"]], jnp.float32)
     step = jax.jit(lambda p, s, b: learning.train_step(p, s, SMALL, scene, b, etas,
-                                                       optimizer="adam"))
-    b1, b2, eps = 0.9, 0.999, 1e-7
+                                                       optimizer="adam", feedback="teacher"))
+    f32 = lambda c: float(np.float32(c))
+    b1, b2, eps = (f32(c) for c in learning.ADAM)
+    c1_, c2_ = f32(1 - learning.ADAM[0]), f32(1 - learning.ADAM[1])
     f64 = lambda tree: [np.asarray(a, np.float64) for a in jax.tree.leaves(tree)]
     state = learning.init_opt_state(params, "adam")
     p = params
     for t, batch in enumerate(batches, start=1):
         new, new_state, _ = step(p, state, batch)
         assert int(new_state["step"]) == t
-        loss = lambda q, i: learning.losses(q, SMALL, scene, batch)[0][i]
-        grads = {"number": jax.grad(loss)(p, 0), "gesture": jax.grad(loss)(p, 1)}
-        want = f64(p)
+        cancel = b1 ** t / (1 - b1 ** t) + b2 ** t / (2 * (1 - b2 ** t))
+        loss = lambda q, i: learning.losses(q, SMALL, scene, batch, feedback="teacher")[0][i]
+        grads = {name: jax.jit(jax.grad(loss), static_argnums=1)(p, i)
+                 for i, name in enumerate(("number", "gesture"))}
+        want, size = f64(p), [np.abs(a) for a in f64(p)]
         for name in ("number", "gesture"):
             m0, v0 = f64(state[name]["m"]), f64(state[name]["v"])
             m1, v1 = f64(new_state[name]["m"]), f64(new_state[name]["v"])
-            for a0, a1, b0, c1, g in zip(m0, m1, v0, v1, f64(grads[name])):
-                used = (a1 - b1 * a0) / (1 - b1)        # the gradient the step used
-                np.testing.assert_allclose(used, g, rtol=0, atol=3e-3 * np.abs(g).max()
-                                           + 1e-12)
-                np.testing.assert_allclose(c1, b2 * b0 + (1 - b2) * used ** 2, rtol=1e-4,
-                                           atol=1e-30)
+            for a0, a1, c0, c1, g in zip(m0, m1, v0, v1, f64(grads[name])):
+                used = (a1 - b1 * a0) / c1_              # the gradient the step used
+                off = 2 * u * (np.abs(a1) + b1 * np.abs(a0)) / c1_     # m's own rounding
+                assert np.all(np.abs(used - g) <= 4 * 1225 * u * np.abs(g).max() + off)
+                want_v = b2 * c0 + c2_ * used ** 2
+                assert np.all(np.abs(c1 - want_v) <= 4 * u * want_v
+                              + 2 * c2_ * np.abs(used) * off + 1e-30)
             alpha = rates[name] * np.sqrt(1 - b2 ** t) / (1 - b1 ** t)
-            want = [w - alpha * m / (np.sqrt(v) + eps) for w, m, v in zip(want, m1, v1)]
-        for a, b in zip(f64(new), want):
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+            delta = [alpha * m / (np.sqrt(v) + eps) for m, v in zip(m1, v1)]
+            want = [w - d for w, d in zip(want, delta)]
+            size = [s + (1 + cancel) * np.abs(d) for s, d in zip(size, delta)]
+        for a, b, s in zip(f64(new), want, size):
+            assert np.all(np.abs(a - b) <= 16 * u * s), np.abs(a - b).max()
         p, state = new, new_state
 
 

@@ -40,6 +40,8 @@ def test_pretraining_is_shared_by_the_studies():
     (dict(network=NetworkConfig(kernel=41)), "network.kernel"),
     (dict(network=NetworkConfig(hidden3=2.5)), "network.hidden3"),
     (dict(network=NetworkConfig(conv_activation="gelu")), "network.conv_activation"),
+    (dict(network=NetworkConfig(conv_bias_init=float("nan"))), "network.conv_bias_init"),
+    (dict(network=NetworkConfig(conv_bias_init=True)), "network.conv_bias_init"),
     (dict(reduction="median"), "reduction"),
     (dict(eval_every=0), "eval_every"),
     (dict(scale="huge"), "scale"),
@@ -48,6 +50,26 @@ def test_pretraining_is_shared_by_the_studies():
 def test_bad_values_name_their_field(change, field):
     with pytest.raises(JcountError, match=f"config {field}"):
         dataclasses.replace(studies.study_config(2, "paper"), **change)
+
+
+def test_conv_bias_init_starts_the_conv_biases_and_keeps_old_digests():
+    import jax
+    from jcount import network
+    cfg = studies.study_config(2, "paper")
+    moved = dataclasses.replace(cfg, network=NetworkConfig(conv_bias_init=-0.2))
+    # 0.0 is the value before the knob existed: the same digests, the field not written
+    assert "conv_bias_init" not in cfg.to_dict()["network"]
+    assert moved.to_dict()["network"]["conv_bias_init"] == -0.2
+    assert moved.pretraining_key() != cfg.pretraining_key()
+    assert moved.digest() != cfg.digest()
+    assert config.from_dict(moved.to_dict()) == moved
+    p0 = network.init_params(jax.random.key(0), cfg.network)
+    p1 = network.init_params(jax.random.key(0), moved.network)
+    assert (p1["conv"]["b"] == -0.2).all() and (p0["conv"]["b"] == 0).all()
+    for layer in p0:                      # nothing else moves
+        for leaf in p0[layer]:
+            if (layer, leaf) != ("conv", "b"):
+                assert (p0[layer][leaf] == p1[layer][leaf]).all()
 
 
 def test_bad_stages_name_their_field():

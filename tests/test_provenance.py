@@ -20,11 +20,21 @@ def _git(*args) -> subprocess.CompletedProcess:
     return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True)
 
 
+def _result_files() -> list[str]:
+    """The files under results/ that git would commit: tracked, or new and not ignored.
+    A run git ignores (the README's main job writes results/study2-quick/) is not a
+    result. Without git, every file there."""
+    listed = _git("ls-files", "-z", "--cached", "--others", "--exclude-standard", "results")
+    if shutil.which("git") is None or listed.returncode != 0:
+        return [p.relative_to(RESULTS).as_posix() for p in RESULTS.rglob("*") if p.is_file()]
+    return [f.removeprefix("results/") for f in listed.stdout.split("\0")
+            if f and (ROOT / f).is_file()]
+
+
 def _committed_results() -> set[str]:
     """The results of the checkout: its files under results/, each named by the entry
     that covers it (the deepest listed folder above it, or the file itself)."""
-    files = [p.relative_to(RESULTS).as_posix() for p in RESULTS.rglob("*")
-             if p.is_file() and p.name != "provenance.toml"]
+    files = [f for f in _result_files() if f != "provenance.toml"]
     out = set()
     for f in files:
         owners = [e for e in ENTRIES if f == e or f.startswith(e + "/")]

@@ -302,3 +302,20 @@ def test_missing_and_too_large(tmp_path):
     with pytest.raises(JcountError, match=r"group 0 \(1 point x 100 seeds, Hidden 3 50000.*GB, more than"):
         sweep.run_sweep(big, tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()      # refused before anything was written
+
+
+def test_conv_bias_inits_share_a_program_and_keep_their_own_start():
+    """calibration4's points differ in the conv biases' start (read by the initialisation
+    alone) and the rendering (the scene's data): one program per rendering, and each run
+    starts from its own point's biases."""
+    from pathlib import Path
+    from jcount.sweep import runner
+    s = sweep.load_sweep(Path(__file__).parents[1] / "sweeps" / "calibration4.toml")
+    s = s._replace(seeds=[8])
+    assert [len(g.points) for g in s.groups] == [4, 4]
+    for g in s.groups:
+        assert len({s.configs[i].rendering for i in g.points}) == 1
+    g = s.groups[0]
+    biases = np.asarray(runner._init(s, g)["conv"]["b"])
+    want = [s.configs[i].network.conv_bias_init for i in g.points]
+    np.testing.assert_array_equal(biases, np.repeat(np.float32(want), 7).reshape(4, 7))

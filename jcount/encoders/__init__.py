@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import jax
 
-from jcount import network
+from jcount import network, skills
 from jcount.config import NetworkConfig
 from jcount.encoders.loop import decisions, fast_unroll
 from jcount.scene import render
@@ -29,9 +29,17 @@ def unroll(params: network.Params, net: NetworkConfig, scene: render.Scene,
            feedback: str = "closed", closed: jax.Array | None = None) -> network.Outputs:
     """``network.unroll`` by ``encoder``. With teacher forcing (``feedback``) the own
     hand of a puppet sequence is its target's, always none there, so only a closed loop
-    (or a mix's closed sequences, ``closed``) needs the two-hand frames."""
+    (or a mix's closed sequences, ``closed``) needs the two-hand frames. A skill table
+    in which a puppet sequence points (``skills.own_and_puppet_hands``) would make the
+    teacher-forced path drop its own hand: refused, rather than computed wrong."""
     if encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {encoder!r}; known: {ENCODERS}")
+    both = skills.own_and_puppet_hands()
+    if encoder != "plain" and feedback == "teacher" and both:
+        raise ValueError(f"encoder {encoder!r} with teacher feedback has no frames that "
+                         f"show the own hand beside the puppet's, but skill(s) "
+                         f"{', '.join(both)} point while the puppet's hand shows: use "
+                         f"encoder \"plain\", or add the two-hand frames to this path")
     if encoder == "plain":
         return network.unroll(params, net, scene, balls, seqs, feedback=feedback,
                               closed=closed)

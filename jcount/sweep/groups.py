@@ -37,6 +37,7 @@ def _shape_key(cfg: Config, widths: bool) -> str:
     d = cfg.to_dict()
     for f in _ACT_FIELDS:
         d["network"].pop(f)
+    d["network"].pop("conv_bias_init", None)    # read by the initialisation alone
     if not widths:
         d["network"].pop("hidden3")
         d["network"].pop("hidden4")

@@ -62,7 +62,7 @@ _SWEEP_KEYS = {"description", "base", "scale", "seeds", "stages", "score", "pad"
                "overrides", "axes"}
 _NETWORK_FIELDS = {f.name for f in dataclasses.fields(NetworkConfig)}
 _STAGE_FIELDS = {f.name for f in dataclasses.fields(StageConfig)} - {"name"}
-_TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches",
+_TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches", "rendering",
                *config_mod.TRAINING_FIELDS}
 
 class Sweep(NamedTuple):
@@ -174,7 +174,7 @@ def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds
         shape = " x ".join(str(len(v)) for v in axes.values())
         _fail(where, f"the grid has {n_points:,} points ({shape}), more than "
                      f"{MAX_POINTS:,}: use fewer axes or values")
-    traced = _TRACED_STAGE + _ACT_FIELDS + ("rate_scale", "closed_share")
+    traced = _TRACED_STAGE + _ACT_FIELDS + ("rate_scale", "closed_share", "conv_bias_init")
     shared = math.prod(len(v) for name, v in axes.items() if fields[name][2] in traced)
     limit = available_bytes() if memory_limit is None else memory_limit
     need = estimated_bytes(base, shared * n_seeds)
