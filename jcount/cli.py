@@ -22,7 +22,9 @@ def _cmd_scene(args: argparse.Namespace) -> None:
         from jcount.scene import postures
         postures.main()
         return
+    from jcount import io
     from jcount.scene import sheet
+    io.writable_path(args.out, "--out")
     sheet.write_sheet(args.out, seed=args.seed)
     print(f"wrote {args.out}")
 
@@ -59,7 +61,7 @@ def _cmd_pretrain(args: argparse.Namespace) -> None:
     from jcount import cache, io, run, studies
     cfg = studies.pretraining_config(args.scale)
     out = args.out or f"results/pretrain-{args.scale}"
-    io.writable_path(f"{out}/summary.json", "--out")
+    io.writable_dir(out, "--out")
     seeds = _seeds(args)
     _, metrics = cache.pretrain(cfg, seeds, progress=not args.quiet)
     summary = run.write_pretraining(out, cfg, seeds, metrics)
@@ -76,9 +78,10 @@ def _cmd_pretrain(args: argparse.Namespace) -> None:
 def _cmd_study(args: argparse.Namespace) -> None:
     import json
 
-    from jcount import run, studies
+    from jcount import io, run, studies
     cfg = studies.study_config(args.study, args.scale)
     out = args.out or default_out(args.study, args.scale)
+    io.writable_dir(out, "--out")
     changes = studies.scale_changes(args.study, args.scale)
     if changes:
         print(f"{args.scale} scale (the study's [quick] table; --scale paper runs it as "
@@ -97,8 +100,9 @@ def _cmd_study(args: argparse.Namespace) -> None:
 
 
 def _cmd_paper(args: argparse.Namespace) -> None:
-    from jcount import paper
+    from jcount import io, paper
     out = args.out or ("results/paper" + ("" if args.scale == "paper" else f"-{args.scale}"))
+    io.writable_dir(out, "--out")
     path = paper.run_paper(_seeds(args), out, args.scale, progress=not args.quiet)
     timing = path.parent / "paper.json"
     print(f"wrote {path} (the findings table)" + (f" and {timing}" if timing.exists() else "")
@@ -106,13 +110,15 @@ def _cmd_paper(args: argparse.Namespace) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> None:
-    from jcount import report
+    from jcount import io, report
+    io.writable_dir(args.run_dir, "run folder")
     path = report.write_report(args.run_dir)
     print(f"wrote {path} and {path.parent / 'figures'}/")
 
 
 def _cmd_beyond(args: argparse.Namespace) -> None:
-    from jcount import beyond_report
+    from jcount import beyond_report, io
+    io.writable_dir(args.out or beyond_report.default_out(args.run_dir), "--out")
     path = beyond_report.write_beyond(args.run_dir, args.out, progress=not args.quiet,
                                       beside_dir=args.beside)
     print(f"wrote {path.parent}/beyond.npz, beyond.json, report.md and figures/")
@@ -121,23 +127,26 @@ def _cmd_beyond(args: argparse.Namespace) -> None:
 def _cmd_show(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from jcount import show
+    from jcount import io, show
     out = args.out or (Path("results") / "show" / Path(args.run_dir).resolve().name /
                        f"{args.skill}-seed{args.seed if args.seed is not None else 'first'}"
                        f"-{'layout' if args.layout else f'n{args.numerosity or 5}'}")
+    io.writable_dir(Path(out).parent, "--out's folder")
     paths = show.write(args.run_dir, out, seed=args.seed, skill=args.skill,
                        layout=args.layout, n=args.numerosity, point=args.point)
     print("wrote " + ", ".join(map(str, paths)))
 
 
 def _cmd_robustness(args: argparse.Namespace) -> None:
-    from jcount import robustness
+    from jcount import io, robustness
+    io.writable_dir(args.out, "--out")
     path = robustness.write_robustness(args.run_dirs, args.out)
     print(f"wrote {path} and {path.parent / 'robustness.json'}")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
-    from jcount import sweep
+    from jcount import io, sweep
+    io.writable_dir(args.out, "--out")
     summary = sweep.run_sweep(args.file, args.out, resume=args.resume,
                               progress=not args.quiet, one_by_one=args.one_by_one,
                               cluster=_cluster(args))
@@ -170,7 +179,9 @@ LOCAL = "<local>"
 
 
 def _cmd_bench(args: argparse.Namespace) -> None:
-    from jcount import bench
+    from jcount import bench, io
+    if args.out:
+        io.writable_dir(args.out, "--out")
     bench.main(as_json=args.json, many=args.seeds, iterations=args.iterations,
                out=args.out or None, torch=not args.no_torch, plain=not args.no_plain,
                study=args.study)

@@ -15,18 +15,39 @@ import numpy as np
 from jcount import JcountError
 
 
+def writable_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
+    """Check before any work that folder ``path`` can be written, creating nothing: it
+    is a folder or does not exist yet, and a file can be made in it (or in the nearest
+    folder above it that exists, where it will be made): a probe file, removed at once.
+    Permission bits alone do not say it (root writes through them; a read-only mount or
+    /proc refuses root too)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise JcountError(f"{what} {str(path)!r} is not writable: it is a file, not a folder")
+    here = path
+    while not here.exists():
+        if here.parent == here:
+            break
+        here = here.parent
+    if not here.is_dir():
+        raise JcountError(f"{what} {str(path)!r} is not writable: {str(here)!r} is a file")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".jcount-probe-", dir=here)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise JcountError(f"{what} {str(path)!r} is not writable: {e.strerror} "
+                          f"({str(here)!r})") from None
+    return path
+
+
 def writable_path(path: str | os.PathLike, what: str = "output") -> Path:
     """Check before any work that ``path`` can be written: its folder exists or can be
     made, is a folder, and ``path`` is not a folder."""
     path = Path(path)
     if path.is_dir():
         raise JcountError(f"{what} path {str(path)!r} is a directory, not a file")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise JcountError(f"{what} path {str(path)!r} is not writable: {e.strerror}") from None
-    if not os.access(path.parent, os.W_OK):
-        raise JcountError(f"{what} path {str(path)!r} is not writable")
+    writable_dir(path.parent, f"{what} path {str(path)!r}: folder")
     return path
 
 

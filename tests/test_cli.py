@@ -132,3 +132,50 @@ def test_first_seed_sets_the_seeds_and_the_rerun_command(tmp_path, monkeypatch):
                                           "--seeds 2 --first-seed 30 --scale paper")
     r = analysis.Run(tmp_path, studies.study_config(2), [0], {}, {"seed_list": [0]})
     assert report.rerun_command(r, 1) == "jcount study 2 --seeds 1 --scale paper"
+
+
+NOWHERE = "/proc/jcount-nowhere/out"       # /proc refuses new files, even to root
+
+
+@pytest.mark.parametrize("argv", [
+    ["pretrain", "--out", NOWHERE],
+    ["study", "2", "--out", NOWHERE],
+    ["paper", "--out", NOWHERE],
+    ["report", NOWHERE],
+    ["beyond", "results/study2", "--out", NOWHERE],
+    ["show", "results/study2", "--out", NOWHERE],
+    ["robustness", "results/study2", "results/study2-seeds30", "--out", NOWHERE],
+    ["sweep", "sweeps/quick.toml", "--out", NOWHERE],
+    ["bench", "--out", NOWHERE],
+    ["scene", "--out", NOWHERE + ".png"],
+])
+def test_every_out_is_checked_writable_before_any_work(argv, capsys):
+    import time
+    start = time.perf_counter()
+    assert cli.main(argv) == 2
+    assert time.perf_counter() - start < 5
+    err = capsys.readouterr().err
+    assert "not writable" in err and "/proc" in err
+
+
+@pytest.mark.parametrize("line, message", [
+    ("extends = 2.7", "extends: unknown study 2.7"),
+    ("extends = true", "extends: unknown study True"),
+    ('extends = "mine.toml"', "extends: unknown study 'mine.toml'"),
+])
+def test_extends_takes_a_study_number_only(tmp_path, capsys, line, message):
+    path = tmp_path / "mine.toml"
+    path.write_text(line + "\n")
+    assert cli.main(["study", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("value", ["2.5", "true", '"2"'])
+def test_a_study_number_is_an_integer(tmp_path, capsys, value):
+    path = tmp_path / "mine.toml"
+    path.write_text(f"study = {value}\n[main]\nskills = [\"pointing\"]\niterations = 100\n"
+                    f"eta_num = 0.001\neta_gest = 0.002\n")
+    assert cli.main(["study", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "study: unknown study" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

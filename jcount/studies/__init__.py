@@ -38,14 +38,20 @@ def _packaged(name: str) -> dict:
     return tomllib.loads(text)
 
 
-def check_study(study) -> int:
-    try:
-        study = int(study)
-    except (TypeError, ValueError):
-        study = None
-    if study not in STUDIES:
-        raise JcountError(f"unknown study {study!r}; known: 1, 2, 3 (or a study .toml file)")
-    return study
+def check_study(study, where: str = "") -> int:
+    """Study ``study`` as 1, 2 or 3: an int, or its digits (an argument's). A bool or a
+    float is no study number (TOML's ``2.5`` or ``true`` are refused, not rounded);
+    ``where`` names the file's field it came from, which must be an integer."""
+    number = None
+    if isinstance(study, int) and not isinstance(study, bool):
+        number = study
+    elif isinstance(study, str) and study.strip().isdigit() and not where:
+        number = int(study)
+    if number not in STUDIES:
+        at = f"{where}: " if where else ""
+        raise JcountError(f"{at}unknown study {study!r}; known: 1, 2, 3 (or a study "
+                          f".toml file)")
+    return number
 
 
 def check_scale(scale: str) -> str:
@@ -87,7 +93,8 @@ def study_file(study) -> tuple[str, dict]:
         data = read_toml(path, "study file")
         if "extends" in data:
             data = dict(data)
-            base = _packaged(f"study{check_study(data.pop('extends'))}.toml")
+            n = check_study(data.pop("extends"), f"{path}: extends")
+            base = _packaged(f"study{n}.toml")
             data = {**base, **data, **{k: {**base[k], **data[k]} for k in data
                                        if isinstance(data[k], dict) and
                                        isinstance(base.get(k), dict)}}
@@ -113,7 +120,7 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
         raise JcountError(f"{where}: unknown field(s) {unknown}")
     if "study" not in data:
         raise JcountError(f"{where}: needs `study = 1, 2 or 3` (which analyses apply)")
-    number = check_study(data["study"])
+    number = check_study(data["study"], f"{where}: study")
     if not isinstance(data.get("main"), dict):
         raise JcountError(f"{where}: needs a [main] table (the main training stage)")
     main = dict(data["main"])
