@@ -26,12 +26,12 @@ def _readme_commands() -> list[str]:
     return [line.strip() for line in part.splitlines() if line.startswith("    ")]
 
 
-def test_readme_has_the_two_commands_and_ci_runs_the_second():
+def test_readme_has_the_two_commands_and_ci_runs_both_in_order():
     main, tests = _readme_commands()
     assert main.startswith("pip install -e . && jcount ")
     ci = [line for line in (ROOT / ".ci" / "run").read_text().splitlines()
           if line.startswith("pip ")]
-    assert ci == [tests]
+    assert ci == [main, tests]
 
 
 @pytest.mark.skipif(shutil.which("git") is None or not (ROOT / ".git").exists(),
