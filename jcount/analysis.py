@@ -199,7 +199,27 @@ def load_run(path: str | Path) -> Run:
     summary = {}
     if (path / "summary.json").exists():
         summary = read_json(path / "summary.json", "summary file")
+    _check_agree(path, cfg, seeds, z, summary)
     return Run(path, cfg, seeds, metrics, summary)
+
+
+def _check_agree(path: Path, cfg, seeds, z, summary: dict) -> None:
+    """A run folder's files must be of one run: the metrics' seeds and stages those of
+    config.toml, and the summary's config digest its digest (a folder that two runs
+    wrote into, killed at the wrong moment, is refused, not reported)."""
+    where = f"{path}: its files are not of one run"
+    fix = "rerun its command into a fresh folder"
+    if "seeds" in z and [int(s) for s in z["seeds"]] != list(seeds):
+        raise JcountError(f"{where}: metrics.npz has seeds {[int(s) for s in z['seeds']]}, "
+                          f"config.toml {list(seeds)}; {fix}")
+    names = [s.name for s in cfg.stages]
+    if "stages" in z and [str(s) for s in z["stages"]] != names:
+        raise JcountError(f"{where}: metrics.npz has stages {[str(s) for s in z['stages']]}, "
+                          f"config.toml {names}; {fix}")
+    digest = summary.get("config_digest")
+    if digest is not None and digest != cfg.digest():
+        raise JcountError(f"{where}: summary.json is of config {digest}, config.toml of "
+                          f"{cfg.digest()}; {fix}")
 
 
 # ---------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from jcount.checkpoints import (flatten_params, param_shapes, read_checkpoint,
                                 unflatten_params)
 from jcount.config import Config
 from jcount.data import init_params, seed_keys
-from jcount.io import load_npz, save_npz
+from jcount.io import exclusive, load_npz, save_npz
 from jcount.metrics import run_lengths
 from jcount.training import run_stages
 
@@ -48,8 +48,22 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
     seeds = [int(s) for s in seeds]
     missing = [s for s in seeds if not seed_file(cfg, s).exists()]
     if missing:
-        stages = cfg.pretraining
         digest = digest_of(cfg.pretraining_key(), missing)
+        # one process trains a set of seeds at a time (a cluster's shards, other sets,
+        # train beside each other); the other is refused, naming it
+        with exclusive(_pretrained_dir(cfg) / f"checkpoint-{digest}.lock",
+                       f"the cache's pre-training of seeds {_ranges(missing)} "
+                       f"({_pretrained_dir(cfg)})"):
+            _pretrain_missing(cfg, missing, digest, progress, stop_after, on_chunk, clock)
+    return load_pretrained(cfg, seeds)
+
+
+def _pretrain_missing(cfg: Config, seeds, digest: str, progress, stop_after, on_chunk,
+                      clock) -> None:
+    # all made meanwhile by the process that held the lock, or none
+    if any(not seed_file(cfg, s).exists() for s in seeds):
+        missing = seeds
+        stages = cfg.pretraining
         ckpt_path = _pretrained_dir(cfg) / f"checkpoint-{digest}.npz"
         resume = (read_checkpoint(ckpt_path, digest, missing, cfg, stages)
                   if ckpt_path.exists() else None)
@@ -64,7 +78,6 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
                                for k, v in m.items()})
             save_npz(seed_file(cfg, s), arrays)
         ckpt_path.unlink(missing_ok=True)
-    return load_pretrained(cfg, seeds)
 
 
 def _one_seed_shapes(cfg: Config):

@@ -2,6 +2,7 @@
 TOML, JSON and .npz with errors that name the file, and JSON-safe values."""
 from __future__ import annotations
 
+import fcntl
 import math
 import os
 import tempfile
@@ -49,6 +50,33 @@ def writable_path(path: str | os.PathLike, what: str = "output") -> Path:
         raise JcountError(f"{what} path {str(path)!r} is a directory, not a file")
     writable_dir(path.parent, f"{what} path {str(path)!r}: folder")
     return path
+
+
+LOCK_NAME = ".jcount.lock"
+
+
+@contextmanager
+def exclusive(lock_file: str | os.PathLike, what: str):
+    """Hold ``lock_file`` (an advisory ``flock``, with the holder's pid in it) for the
+    block, or refuse at once naming the process that holds it. The kernel drops a lock
+    when its process dies, so a lock file a killed process left is free again (stale:
+    its pid is overwritten). The file stays: removing it would let two processes hold
+    the same name through two files."""
+    lock_file = Path(lock_file)
+    lock_file.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(lock_file, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            raise JcountError(f"{what} is in use by process {holder} (lock {lock_file}); "
+                              f"wait for it to end, or stop it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(fd)                    # releases the lock
 
 
 @contextmanager

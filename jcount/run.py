@@ -27,7 +27,8 @@ from jcount.checkpoints import Checkpoint, read_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_metrics,
                           write_summary)
-from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
+from jcount.io import (LOCK_NAME, atomic_path, code_commit, exclusive, json_safe, load_npz,
+                       save_npz)
 from jcount.metrics import merge_parts, replace_runs, select
 from jcount.skills import COUNTING, SKILLS
 from jcount.training import RunInterrupted, clock_summary, run_stages
@@ -97,15 +98,26 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
         raise JcountError("the config has no main training stage")
     out = Path(out)
     check_out_dir(out, cfg, seeds, resume)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JcountError(f"--out {out} cannot be made: {e.strerror}") from None
+    # one writer at a time: a second process on this folder (another study, or the same
+    # run resumed twice) is refused naming the first, which may not have a checkpoint
+    # yet; checked again under the lock
+    with exclusive(out / LOCK_NAME, f"--out {out}"):
+        check_out_dir(out, cfg, seeds, resume)
+        return _run_study(cfg, seeds, out, resume, progress, stop_after, cluster, on_poll,
+                          source)
+
+
+def _run_study(cfg: Config, seeds, out: Path, resume: bool, progress: bool,
+               stop_after: int | None, cluster, on_poll, source: str | None) -> dict:
     ckpt_path, digest = _run_dir_checkpoint(out, cfg, seeds)
     # a length search in programs keeps one checkpoint per program (``_train_lengths``)
     in_programs = search_in_programs(cfg.main)
     ckpt = (read_checkpoint(ckpt_path, digest, study_runs(cfg.main, seeds), cfg, (cfg.main,))
             if resume and not in_programs and ckpt_path.exists() else None)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise JcountError(f"--out {out} cannot be made: {e.strerror}") from None
     if not resume:
         with atomic_path(out / "config.toml") as tmp:
             tmp.write_text(run_config_toml(cfg, seeds))

@@ -205,3 +205,63 @@ def test_import_changes_no_process_setting():
             "    assert 'already running with 3 device(s)' in str(w[-1].message)\n")
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JCOUNT_DEVICES")}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=120)
+
+
+def _hold(lock_file) -> subprocess.Popen:
+    """Another process that holds ``lock_file`` until killed."""
+    code = ("import sys, time; from jcount.io import exclusive\n"
+            "with exclusive(sys.argv[1], 'x'):\n    print('held', flush=True); time.sleep(600)")
+    p = subprocess.Popen([sys.executable, "-c", code, str(lock_file)], stdout=subprocess.PIPE,
+                         text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_a_run_folder_has_one_writer_and_a_killed_ones_lock_is_stale(tmp_path, capsys):
+    from jcount.io import LOCK_NAME
+    out = tmp_path / "run"
+    holder = _hold(out / LOCK_NAME)
+    try:
+        for argv in (["study", "2", "--out", str(out), "--quiet"],
+                     ["study", "1", "--out", str(out), "--resume", "--quiet"]):
+            (out / "config.toml").write_text("")           # its writer's, no checkpoint yet
+            start = time.perf_counter()
+            code = cli.main(argv)
+            assert time.perf_counter() - start < 5
+            err = capsys.readouterr().err
+            if "--resume" not in argv:
+                assert code == 2 and f"in use by process {holder.pid}" in err
+            assert (out / "config.toml").read_text() == ""    # nothing replaced
+        (out / "config.toml").unlink()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert (out / LOCK_NAME).read_text().strip() == str(holder.pid)   # left by the killed
+    from jcount.io import exclusive
+    with exclusive(out / LOCK_NAME, "the run"):                      # stale: free again
+        assert (out / LOCK_NAME).read_text().strip() == str(os.getpid())
+
+
+def test_the_cache_trains_a_seed_set_in_one_process(tmp_path, monkeypatch):
+    from jcount import cache
+    monkeypatch.setenv("JCOUNT_CACHE", str(tmp_path))
+    cfg = studies.pretraining_config("quick")
+    lock = (cache.seed_file(cfg, 0).parent
+            / f"checkpoint-{cache.digest_of(cfg.pretraining_key(), [0, 1])}.lock")
+    holder = _hold(lock)
+    try:
+        with pytest.raises(JcountError, match=f"pre-training of seeds 0-1 .* process "
+                                              f"{holder.pid}"):
+            cache.pretrain(cfg, [0, 1], progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_report_refuses_a_folder_whose_files_are_of_two_runs(tmp_path, capsys):
+    run_dir = tmp_path / "mixed"
+    shutil.copytree(ROOT / "results" / "study1", run_dir)
+    shutil.copy(ROOT / "results" / "study2" / "config.toml", run_dir / "config.toml")
+    assert cli.main(["report", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "not of one run" in err

@@ -16,7 +16,8 @@ import numpy as np
 from jcount import JcountError, cache, checkpoints, data, padding, programs, training
 from jcount import config as config_mod
 from jcount.config import ACTIVATIONS
-from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
+from jcount.io import (LOCK_NAME, atomic_path, code_commit, exclusive, json_safe, load_npz,
+                       save_npz)
 from jcount.sweep.figures import figures as draw_figures
 from jcount.sweep.groups import _ACT_FIELDS, Group, _group_config, run_config
 from jcount.sweep.memory import check_memory
@@ -142,6 +143,15 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
     out = Path(out)
     _check_out(out, sweep, resume)
     (out / "groups").mkdir(parents=True, exist_ok=True)
+    with exclusive(out / LOCK_NAME, f"--out {out}"):      # one writer at a time
+        _check_out(out, sweep, resume)
+        return _run_sweep(sweep, out, progress, one_by_one, stop_after, cluster, on_poll)
+
+
+def _run_sweep(sweep: Sweep, out: Path, progress: bool, one_by_one: bool,
+               stop_after: int | None, cluster, on_poll) -> dict:
+    if cluster is not None:
+        from jcount import cluster as cluster_mod
     spec = describe(sweep)
     if not (out / "sweep.json").exists():
         with atomic_path(out / "sweep.json") as tmp:
