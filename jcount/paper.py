@@ -21,6 +21,7 @@ from jcount import JcountError, analysis, report, run, studies
 from jcount.config import Config
 from jcount.files import read_run_config
 from jcount.io import atomic_path, code_commit, json_safe, read_json
+from jcount.sweep.memory import check_study_memory
 
 STUDIES = (1, 2, 3)
 # "Almost perfect" (paper, Fig. 7, of the pre-training; "close to 100 %" of skills 1-3
@@ -83,6 +84,8 @@ def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = 
     if len(set(keys.values()) | {pre_cfg.pretraining_key()}) > 1:
         raise JcountError(f"the studies' pre-trainings differ ({keys}): the paper's "
                           f"protocol shares one")
+    for cfg in configs.values():
+        check_study_memory(cfg, seeds)
     names = folder_names(scale)
     # every folder checked before anything compiles
     pre_done = _pretraining_done(out / names["pretraining"], pre_cfg, seeds)

@@ -31,6 +31,7 @@ from jcount.io import (LOCK_NAME, atomic_path, code_commit, exclusive, json_safe
                        save_npz)
 from jcount.metrics import merge_parts, replace_runs, select
 from jcount.skills import COUNTING, SKILLS
+from jcount.sweep.memory import check_study_memory
 from jcount.training import RunInterrupted, clock_summary, run_stages
 
 
@@ -98,6 +99,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
         raise JcountError("the config has no main training stage")
     out = Path(out)
     check_out_dir(out, cfg, seeds, resume)
+    check_study_memory(cfg, seeds)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:

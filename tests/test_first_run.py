@@ -265,3 +265,14 @@ def test_report_refuses_a_folder_whose_files_are_of_two_runs(tmp_path, capsys):
     assert cli.main(["report", str(run_dir)]) == 2
     err = capsys.readouterr().err
     assert "not of one run" in err
+
+
+@pytest.mark.parametrize("argv", [["study", "2", "--seeds", "100000"],
+                                  ["paper", "--seeds", "100000"]])
+def test_too_many_seeds_are_refused_before_anything_is_written(tmp_path, capsys, argv):
+    start = time.perf_counter()
+    assert cli.main(argv + ["--out", str(tmp_path / "out"), "--quiet"]) == 2
+    assert time.perf_counter() - start < 5
+    err = capsys.readouterr().err
+    assert "100000 seeds" in err and "GB" in err and "--seeds" in err
+    assert not (tmp_path / "out").exists()

@@ -49,6 +49,24 @@ def estimated_bytes(cfg: Config, n_runs: int) -> int:
     return BASE_BYTES + n_runs * per_run + len(jax.devices()) * working
 
 
+def check_study_memory(cfg: Config, seeds, limit: int | None = None) -> None:
+    """Refuse, before anything is written or compiled, a study whose seeds would not fit
+    in memory as one program (``estimated_bytes`` of its largest program: the seeds, times
+    the lengths a length search trains at once)."""
+    limit = available_bytes() if limit is None else limit
+    stage = cfg.main
+    per_seed = 1
+    if stage is not None and stage.lengths:
+        per_seed = stage.lengths_per_program or len(stage.lengths)
+    need = estimated_bytes(cfg, len(seeds) * per_seed)
+    if need > limit:
+        runs = f" x {per_seed} lengths" if per_seed > 1 else ""
+        raise JcountError(f"{len(seeds)} seeds{runs} of this study need about "
+                          f"{need / 2**30:.1f} GB as one program, more than the "
+                          f"{limit / 2**30:.1f} GB available: use fewer seeds (--seeds), "
+                          f"or run them in parts (--first-seed)")
+
+
 def check_memory(sweep, limit: int | None = None) -> None:
     """Refuse, before compiling, a group whose program would not fit in memory."""
     limit = available_bytes() if limit is None else limit
