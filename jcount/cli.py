@@ -87,7 +87,7 @@ def _cmd_study(args: argparse.Namespace) -> None:
         print(f"{args.scale} scale (the study's [quick] table; --scale paper runs it as "
               f"written): " + ", ".join(changes), file=sys.stderr)
     summary = run.run_study(cfg, _seeds(args), out, resume=args.resume,
-                            progress=not args.quiet, cluster=_cluster(args),
+                            progress=not args.quiet, cluster=_joined(args),
                             source=str(args.study))
     keep = {k: summary[k] for k in ("study", "seeds", "scale", "iterations", "length",
                                     "count_point", "count_nopoint", "puppet", "wall_s")}
@@ -149,7 +149,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     io.writable_dir(args.out, "--out")
     summary = sweep.run_sweep(args.file, args.out, resume=args.resume,
                               progress=not args.quiet, one_by_one=args.one_by_one,
-                              cluster=_cluster(args))
+                              cluster=_joined(args))
     best = summary["best"]
     print(f"{summary['points']} points x {len(summary['seeds'])} seeds in "
           f"{summary['groups']} program(s), {summary['wall_s']} s; best: point "
@@ -164,6 +164,17 @@ def _cluster(args: argparse.Namespace):
     from jcount import cluster
     cluster.require_ray()
     return cluster.Cluster(None if args.ray == LOCAL else args.ray, args.task_cpus)
+
+
+def _joined(args: argparse.Namespace):
+    """``_cluster``, joined (or started) now: before anything is written, and before JAX
+    starts its threads (Ray's processes are then not forked from a process running
+    JAX, which JAX warns may deadlock)."""
+    c = _cluster(args)
+    if c is not None:
+        from jcount import cluster
+        cluster.connect(c)
+    return c
 
 
 def ray_options(p) -> None:

@@ -22,6 +22,7 @@ returns its metrics; the driver writes exactly the outputs a local run writes.
 from __future__ import annotations
 
 import os
+import socket
 from pathlib import Path
 from typing import NamedTuple
 
@@ -64,11 +65,17 @@ def connect(cluster: Cluster):
             env["PYTHONPATH"] = os.environ["PYTHONPATH"]
         kw = dict(runtime_env={"env_vars": env}, include_dashboard=False,
                   logging_level="ERROR", log_to_driver=False)
+        # "local" starts a cluster of this machine's even where $RAY_ADDRESS names
+        # another (Ray would join that one); an address is probed first, since Ray
+        # retries a dead one for ever
+        address = "local" if cluster.address is None else cluster.address
+        if address != "local":
+            _probe(address)
         try:
-            if cluster.address is None:
-                ray.init(num_cpus=cluster.local_cpus, **kw)
+            if address == "local":
+                ray.init(address="local", num_cpus=cluster.local_cpus, **kw)
             else:
-                ray.init(address=cluster.address, **kw)
+                ray.init(address=address, **kw)
         except (ConnectionError, RuntimeError, ValueError) as e:
             raise JcountError(f"--ray {cluster.address or ''}: cannot reach a Ray "
                               f"cluster ({e})") from None
@@ -77,6 +84,30 @@ def connect(cluster: Cluster):
         raise JcountError(f"the Ray cluster has fewer CPUs than --task-cpus "
                           f"{cluster.task_cpus}")
     return ray
+
+
+CONNECT_TIMEOUT_S = 5.0
+
+
+def _probe(address: str) -> None:
+    """Refuse at once a cluster address ("HOST:PORT", or "auto": ``$RAY_ADDRESS``) where
+    nothing listens, naming where the address came from."""
+    source = f"--ray {address}"
+    if address == "auto":
+        address = os.environ.get("RAY_ADDRESS", "")
+        if not address:
+            return                      # Ray looks for a cluster started on this machine
+        source = f"--ray auto: $RAY_ADDRESS={address}"
+    address = address.removeprefix("ray://")
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise JcountError(f"{source}: not HOST:PORT")
+    try:
+        socket.create_connection((host, int(port)), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        raise JcountError(f"{source}: no Ray cluster answers at {host}:{port} "
+                          f"({e.strerror or e}); start one (ray start --head), or leave "
+                          f"ADDRESS out for a local cluster") from None
 
 
 def _setup(task_cpus: int) -> None:

@@ -141,3 +141,22 @@ def test_the_ray_flag_reads_as_a_cluster():
     assert parse("study", "2", "--ray") == Cluster(None, 1)
     assert parse("sweep", "f.toml", "--out", "o", "--ray", "head:6379",
                  "--task-cpus", "16") == Cluster("head:6379", 16)
+
+
+@pytest.mark.parametrize("argv, env, named", [
+    (["--ray", "127.0.0.1:1"], {}, "--ray 127.0.0.1:1"),
+    (["--ray", "auto"], {"RAY_ADDRESS": "127.0.0.1:1"}, "$RAY_ADDRESS=127.0.0.1:1"),
+])
+def test_a_dead_address_is_refused_at_once_writing_nothing(tmp_path, monkeypatch, capsys,
+                                                           argv, env, named):
+    import time
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    path = _write(tmp_path, SWEEP)
+    start = time.perf_counter()
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), *argv]) == 2
+    assert cli.main(["study", "2", "--out", str(tmp_path / "s"), *argv]) == 2
+    assert time.perf_counter() - start < 5
+    err = capsys.readouterr().err
+    assert named in err and "no Ray cluster answers" in err
+    assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
