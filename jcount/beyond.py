@@ -55,12 +55,12 @@ def check_run(run: analysis.Run) -> None:
 
 
 def final_networks(run: analysis.Run, rerun: str, seeds=None):
-    """The run's final networks (of ``seeds``, default all) from the cache, checked to
-    be the run's: evaluated on the main training's standard test set they give its last
-    recorded accuracies."""
+    """The run's final networks (of ``seeds``, default all) from the cache or the ones
+    the run folder keeps (``cache.load_final``), checked to be the run's: evaluated on
+    the main training's standard test set they give its last recorded accuracies."""
     cfg = run.config
     seeds = run.seeds if seeds is None else [int(s) for s in seeds]
-    params = cache.load_final(cfg, seeds, rerun=rerun)
+    params = cache.load_final(cfg, seeds, rerun=rerun, run_dir=run.path)
     scene = render.scene_of(cfg)
     test = main_test_set(cfg, seeds)
     acc = programs.make_evaluate(cfg)(params, scene, test, programs.render_tests()(

@@ -97,25 +97,43 @@ def keep_final(cfg: Config, seeds, params) -> None:
                  flatten_params(jax.tree.map(lambda a, i=i: np.asarray(a[i]), params)))
 
 
-def missing_final(cfg: Config, seeds) -> list[int]:
-    return [int(s) for s in seeds if not final_file(cfg, int(s)).exists()]
+# A run folder may keep a few of its seeds' final networks itself (``networks/``,
+# ``experiments/keep_networks.py``), so that a fresh clone can watch them count.
+KEPT = "networks"
 
 
-def load_final(cfg: Config, seeds, rerun: str = ""):
+def kept_file(run_dir: str | Path, seed: int) -> Path:
+    return Path(run_dir) / KEPT / f"seed-{seed}.npz"
+
+
+def _final_path(cfg: Config, seed: int, run_dir: str | Path | None) -> Path:
+    """Where seed ``seed``'s final network is: the cache, else the run folder's own."""
+    path = final_file(cfg, seed)
+    if not path.exists() and run_dir is not None and kept_file(run_dir, seed).exists():
+        return kept_file(run_dir, seed)
+    return path
+
+
+def missing_final(cfg: Config, seeds, run_dir: str | Path | None = None) -> list[int]:
+    return [int(s) for s in seeds if not _final_path(cfg, int(s), run_dir).exists()]
+
+
+def load_final(cfg: Config, seeds, rerun: str = "", run_dir: str | Path | None = None):
     """The final main-training networks of ``seeds`` (params with a seed axis), kept by
-    the run that trained them; ``rerun``: the command that makes the missing ones,
-    named in the error."""
-    missing = missing_final(cfg, seeds)
+    the run that trained them in the cache, or in ``run_dir/networks/``; ``rerun``: the
+    command that makes the missing ones, named in the error."""
+    missing = missing_final(cfg, seeds, run_dir)
     if missing:
         where = cache_dir() / "final" / cfg.digest()
+        kept = f" nor in {Path(run_dir) / KEPT}" if run_dir is not None else ""
         raise JcountError(
-            f"the final networks of seeds {_ranges(missing)} are not in {where}"
+            f"the final networks of seeds {_ranges(missing)} are not in {where}{kept}"
             + (f"; make them with: {rerun}" if rerun else ""))
     one = _one_seed_shapes(cfg)
+    paths = [_final_path(cfg, int(s), run_dir) for s in seeds]
     per_seed = [unflatten_params(
-        load_npz(final_file(cfg, s), "final network",
-                 "delete it and rerun the study to make it again"), one,
-        where=f"final network {final_file(cfg, s)}") for s in seeds]
+        load_npz(p, "final network", "delete it and rerun the study to make it again"),
+        one, where=f"final network {p}") for p in paths]
     return jax.tree.map(lambda *a: jnp.stack(a), *per_seed)
 
 

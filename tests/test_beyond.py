@@ -255,6 +255,26 @@ def test_beyond_of_a_tiny_run(tiny_run, tmp_path, capsys):
     assert "## The puppet-incorrect condition" in (out / "report.md").read_text()
 
 
+def test_a_run_folder_keeps_networks_that_an_empty_cache_lacks(tiny_run, tmp_path,
+                                                               monkeypatch):
+    """keep_networks.py copies a seed's final network into RUN/networks/; with the cache
+    empty the loaders take it from there, checked against the recorded accuracies."""
+    import shutil
+    import sys
+    sys.path.insert(0, str(Path(__file__).parents[1] / "experiments"))
+    import keep_networks
+    run_dir = tmp_path / "study2"
+    shutil.copytree(tiny_run, run_dir)
+    want = beyond.final_networks(analysis.load_run(run_dir), "x")
+    assert keep_networks.keep(str(run_dir), [0]) == [cache.kept_file(run_dir, 0)]
+    monkeypatch.setattr(cache, "final_file", lambda cfg, s: tmp_path / f"none-{s}.npz")
+    got = beyond.final_networks(analysis.load_run(run_dir), "x")
+    for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got)):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(JcountError, match="nor in .*networks"):
+        beyond.final_networks(analysis.load_run(tiny_run), "x")
+
+
 def test_beyond_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     assert cli.main(["beyond", str(tmp_path / "nothing")]) == 2
     assert "is not a folder with a run" in capsys.readouterr().err
