@@ -160,3 +160,30 @@ def test_a_dead_address_is_refused_at_once_writing_nothing(tmp_path, monkeypatch
     err = capsys.readouterr().err
     assert named in err and "no Ray cluster answers" in err
     assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/stat"), reason="needs /proc (Linux)")
+def test_a_killed_drivers_local_cluster_ends_with_it(tmp_path):
+    """Ray's agents outlive a driver killed with SIGKILL (and ignore SIGTERM); the
+    watchdog started beside a local cluster kills every process the cluster started."""
+    import subprocess
+    import time
+    from jcount import cluster
+    code = ("import time\nfrom jcount import cluster\n"
+            "cluster.connect(cluster.Cluster(None, 1))\nprint('up', flush=True)\n"
+            "time.sleep(600)")
+    driver = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
+                              text=True, cwd=tmp_path,
+                              env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    assert driver.stdout.readline().strip() == "up"
+    started = {p: cluster._proc_stat(p)[19] for p in cluster._descendants(driver.pid)}
+    assert any("raylet" in open(f"/proc/{p}/cmdline").read() for p in started)
+    driver.kill()
+    driver.wait()
+    alive = lambda: [p for p, t in started.items()
+                     if (s := cluster._proc_stat(p)) is not None and s[19] == t
+                     and s[0] != "Z"]
+    deadline = time.time() + 30
+    while alive() and time.time() < deadline:
+        time.sleep(0.5)
+    assert alive() == []
