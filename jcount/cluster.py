@@ -185,18 +185,23 @@ def _setup(task_cpus: int) -> None:
 def _progress_actor(ray):
     @ray.remote(num_cpus=0)
     class Progress:
-        """What the tasks have done: run-iterations, and each task's worker pid."""
+        """What the tasks have done: run-iterations, and each task's worker pid. Each
+        try of a task counts on its own (a retry resumes from the task's checkpoint and
+        counts again from there); a task's progress is its furthest try's, so the
+        iterations a retry trains again are not counted twice."""
         def __init__(self):
-            self.done, self.pids = 0.0, {}
+            self.counts, self.pids = {}, {}
 
-        def add(self, k):
-            self.done += k
+        def add(self, task, pid, k):
+            tries = self.counts.setdefault(task, {})
+            tries[pid] = tries.get(pid, 0.0) + k
 
         def started(self, task, pid):
             self.pids[task] = pid
 
         def poll(self):
-            return self.done, dict(self.pids)
+            done = sum(max(tries.values()) for tries in self.counts.values())
+            return done, dict(self.pids)
     return Progress.remote()
 
 
@@ -245,7 +250,7 @@ def _sweep_group(progress, key, task_cpus, sweep, gi, ckpt, digest):
     g = sweep.groups[gi]
     n = len(g.points) * len(sweep.seeds)
     return run_group(sweep, g, Path(ckpt), digest,
-                     on_chunk=lambda k: progress.add.remote(k * n))
+                     on_chunk=lambda k: progress.add.remote(key, os.getpid(), k * n))
 
 
 def run_groups(cluster: Cluster, sweep, groups: dict, on_result, bar=None, on_poll=None):
@@ -274,7 +279,7 @@ def _pretrain_shard(progress, key, task_cpus, cfg, seeds):
     from jcount import cache
     progress.started.remote(key, os.getpid())
     cache.pretrain(cfg, seeds, progress=False,
-                   on_chunk=lambda k: progress.add.remote(k * len(seeds)))
+                   on_chunk=lambda k: progress.add.remote(key, os.getpid(), k * len(seeds)))
     return True
 
 
@@ -292,7 +297,7 @@ def _main_part(progress, key, task_cpus, cfg, seeds, stage, part, ckpt, digest):
               if ckpt.exists() else None)
     params, _ = cache.load_pretrained(cfg, seeds)
     m = run.train_main(cfg, stage, seeds, params, ckpt, digest, resume, progress=False,
-                       on_chunk=lambda k: progress.add.remote(k * len(runs)))
+                       on_chunk=lambda k: progress.add.remote(key, os.getpid(), k * len(runs)))
     io.save_npz(part, m)
     ckpt.unlink(missing_ok=True)
     return m

@@ -187,3 +187,21 @@ def test_a_killed_drivers_local_cluster_ends_with_it(tmp_path):
     while alive() and time.time() < deadline:
         time.sleep(0.5)
     assert alive() == []
+
+
+def test_a_retried_task_is_not_counted_twice():
+    """Each try of a task counts on its own; the task counts as its furthest try."""
+    from jcount.cluster import _progress_actor
+
+    class FakeRay:                  # ray.remote(...)(cls).remote() -> an instance
+        def remote(self, **_):
+            return lambda cls: type("Remote", (), {"remote": staticmethod(cls)})
+
+    p = _progress_actor(FakeRay())
+    p.add("group 0", 101, 50)
+    p.add("group 0", 101, 50)           # killed here, after 100
+    p.add("group 0", 202, 50)           # its retry, resumed from a checkpoint at 50
+    assert p.poll()[0] == 100
+    p.add("group 0", 202, 100)
+    p.add("group 1", 303, 20)
+    assert p.poll()[0] == 150 + 20
