@@ -49,31 +49,47 @@ def writable_path(path: str | os.PathLike, what: str = "output") -> Path:
     if path.is_dir():
         raise JcountError(f"{what} path {str(path)!r} is a directory, not a file")
     writable_dir(path.parent, f"{what} path {str(path)!r}: folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise JcountError(f"{what} path {str(path)!r} is not writable: {e.strerror}") from None
     return path
 
 
-LOCK_NAME = ".jcount.lock"
+def _flock_holder(fd: int) -> str:
+    """The pid holding an ``flock`` on the file open at ``fd``, from /proc/locks (Linux),
+    or "?"."""
+    st = os.fstat(fd)
+    dev = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    try:
+        for line in Path("/proc/locks").read_text().splitlines():
+            fields = line.split()
+            if "FLOCK" in fields and dev in fields:
+                return fields[fields.index(dev) - 1]
+    except OSError:
+        pass
+    return "?"
 
 
 @contextmanager
-def exclusive(lock_file: str | os.PathLike, what: str):
-    """Hold ``lock_file`` (an advisory ``flock``, with the holder's pid in it) for the
-    block, or refuse at once naming the process that holds it. The kernel drops a lock
-    when its process dies, so a lock file a killed process left is free again (stale:
-    its pid is overwritten). The file stays: removing it would let two processes hold
-    the same name through two files."""
-    lock_file = Path(lock_file)
-    lock_file.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(lock_file, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+def exclusive(path: str | os.PathLike, what: str):
+    """Hold an advisory ``flock`` on ``path`` (a folder, or a lock file made if missing)
+    for the block, or refuse at once naming the process that holds it. A folder's lock
+    writes nothing into it. The kernel drops a lock when its process dies, so a killed
+    holder's lock is free again (nothing stale to recognise); a lock file stays: removing
+    it would let two processes hold one name through two files."""
+    path = Path(path)
+    if path.is_dir():
+        fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
-            raise JcountError(f"{what} is in use by process {holder} (lock {lock_file}); "
-                              f"wait for it to end, or stop it") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+            raise JcountError(f"{what} is in use by process {_flock_holder(fd)} (it holds "
+                              f"{path}); wait for it to end, or stop it") from None
         yield
     finally:
         os.close(fd)                    # releases the lock

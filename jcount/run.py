@@ -27,8 +27,7 @@ from jcount.checkpoints import Checkpoint, read_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.files import (RUN_FILES, read_run_config, run_config_toml, write_metrics,
                           write_summary)
-from jcount.io import (LOCK_NAME, atomic_path, code_commit, exclusive, json_safe, load_npz,
-                       save_npz)
+from jcount.io import atomic_path, code_commit, exclusive, json_safe, load_npz, save_npz
 from jcount.metrics import merge_parts, replace_runs, select
 from jcount.skills import COUNTING, SKILLS
 from jcount.sweep.memory import check_study_memory
@@ -107,7 +106,7 @@ def run_study(cfg: Config, seeds, out: str | Path, *, resume: bool = False,
     # one writer at a time: a second process on this folder (another study, or the same
     # run resumed twice) is refused naming the first, which may not have a checkpoint
     # yet; checked again under the lock
-    with exclusive(out / LOCK_NAME, f"--out {out}"):
+    with exclusive(out, f"--out {out}"):
         check_out_dir(out, cfg, seeds, resume)
         return _run_study(cfg, seeds, out, resume, progress, stop_after, cluster, on_poll,
                           source)

@@ -147,18 +147,22 @@ def test_the_ray_flag_reads_as_a_cluster():
     (["--ray", "127.0.0.1:1"], {}, "--ray 127.0.0.1:1"),
     (["--ray", "auto"], {"RAY_ADDRESS": "127.0.0.1:1"}, "$RAY_ADDRESS=127.0.0.1:1"),
 ])
-def test_a_dead_address_is_refused_at_once_writing_nothing(tmp_path, monkeypatch, capsys,
-                                                           argv, env, named):
+def test_a_dead_address_is_refused_at_once_writing_nothing(tmp_path, argv, env, named):
+    """In a process of its own, as from the command line (this one may hold a connection
+    to the tests' cluster already, which ``connect`` reuses)."""
+    import subprocess
     import time
-    for k, v in env.items():
-        monkeypatch.setenv(k, v)
     path = _write(tmp_path, SWEEP)
-    start = time.perf_counter()
-    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "o"), *argv]) == 2
-    assert cli.main(["study", "2", "--out", str(tmp_path / "s"), *argv]) == 2
-    assert time.perf_counter() - start < 5
-    err = capsys.readouterr().err
-    assert named in err and "no Ray cluster answers" in err
+    for cmd in (["sweep", str(path), "--out", str(tmp_path / "o")],
+                ["study", "2", "--out", str(tmp_path / "s")]):
+        start = time.perf_counter()
+        done = subprocess.run([sys.executable, "-m", "jcount.cli", *cmd, *argv],
+                              capture_output=True, text=True, cwd=tmp_path,
+                              env={**os.environ, **env,
+                                   "PYTHONPATH": os.pathsep.join(sys.path)})
+        assert time.perf_counter() - start < 5 + 10      # the refusal, and Python's start
+        assert done.returncode == 2, done.stderr
+        assert named in done.stderr and "no Ray cluster answers" in done.stderr
     assert not (tmp_path / "o").exists() and not (tmp_path / "s").exists()
 
 

@@ -218,9 +218,10 @@ def _hold(lock_file) -> subprocess.Popen:
 
 
 def test_a_run_folder_has_one_writer_and_a_killed_ones_lock_is_stale(tmp_path, capsys):
-    from jcount.io import LOCK_NAME
+    from jcount.io import exclusive
     out = tmp_path / "run"
-    holder = _hold(out / LOCK_NAME)
+    out.mkdir()
+    holder = _hold(out)
     try:
         for argv in (["study", "2", "--out", str(out), "--quiet"],
                      ["study", "1", "--out", str(out), "--resume", "--quiet"]):
@@ -236,10 +237,9 @@ def test_a_run_folder_has_one_writer_and_a_killed_ones_lock_is_stale(tmp_path, c
     finally:
         holder.kill()
         holder.wait()
-    assert (out / LOCK_NAME).read_text().strip() == str(holder.pid)   # left by the killed
-    from jcount.io import exclusive
-    with exclusive(out / LOCK_NAME, "the run"):                      # stale: free again
-        assert (out / LOCK_NAME).read_text().strip() == str(os.getpid())
+    assert os.listdir(out) == []                              # the lock wrote nothing
+    with exclusive(out, "the run"):                           # a killed holder's: free
+        pass
 
 
 def test_the_cache_trains_a_seed_set_in_one_process(tmp_path, monkeypatch):

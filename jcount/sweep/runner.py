@@ -16,8 +16,7 @@ import numpy as np
 from jcount import JcountError, cache, checkpoints, data, padding, programs, training
 from jcount import config as config_mod
 from jcount.config import ACTIVATIONS
-from jcount.io import (LOCK_NAME, atomic_path, code_commit, exclusive, json_safe, load_npz,
-                       save_npz)
+from jcount.io import atomic_path, code_commit, exclusive, json_safe, load_npz, save_npz
 from jcount.sweep.figures import figures as draw_figures
 from jcount.sweep.groups import _ACT_FIELDS, Group, _group_config, run_config
 from jcount.sweep.memory import check_memory
@@ -143,7 +142,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
     out = Path(out)
     _check_out(out, sweep, resume)
     (out / "groups").mkdir(parents=True, exist_ok=True)
-    with exclusive(out / LOCK_NAME, f"--out {out}"):      # one writer at a time
+    with exclusive(out, f"--out {out}"):      # one writer at a time
         _check_out(out, sweep, resume)
         return _run_sweep(sweep, out, progress, one_by_one, stop_after, cluster, on_poll)
 
