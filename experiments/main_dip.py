@@ -5,7 +5,7 @@ time, one iteration at a time, with the project's own update (``learning.train_s
 on the main training's own data.
 
     python experiments/main_dip.py [--seeds 0 1 2 3] [--iterations 100]
-        [--conv-bias-init -0.2] [--variant NAME]
+        [--conv-bias-init -0.2] [--variant defaults|one-state|epsilon-1e-3|...]
 
 At each probe iteration (0, 1, 2, 3, 5, 10, 20, 30, 50, 75, 100, ...):
 - skills 1-3 in the closed loop on 100 fixed test layouts (per sequence, as evaluated:
@@ -109,7 +109,10 @@ def _probe_fn(net, scene, test):
     return jax.jit(probe)
 
 
-def _step_fn(cfg, scene, skills, etas):
+VARIANTS = ("defaults", "one-state", "epsilon-1e-3", "epsilon-1e-5")
+
+
+def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
     net = cfg.network
 
     def stats(params, state, batch):
@@ -143,10 +146,26 @@ def _step_fn(cfg, scene, skills, etas):
     step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas,
                                                optimizer=cfg.optimizer,
                                                feedback=cfg.feedback)
+    if variant == "one-state":
+        def step(p, s, b):
+            """One Adam state for the summed update: Adam of eta_num/eta_gest * g_num +
+            g_gest at the gesture rate (the rates' ratio kept as the losses' weights)."""
+            loss = lambda q: learning.losses(q, net, scene, b, cfg.reduction, "local",
+                                             cfg.feedback)[0]
+            ls, pull = jax.vjp(loss, p)
+            w = etas[0] / etas[1]
+            g, = pull(learning.Losses(w, jnp.ones(())))
+            t = s["step"] + 1
+            d, new = learning._adam_direction(s["gesture"], g, t)
+            p = jax.tree.map(lambda a, x: a - etas[1] * x, p, d)
+            return p, {"number": s["number"], "gesture": new, "step": t}, ls
     return jax.jit(step), jax.jit(stats)
 
 
-def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "paper") -> dict:
+def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "paper",
+               variant: str = "defaults") -> dict:
+    if variant.startswith("epsilon-"):          # Adam's epsilon, read when traced
+        learning.ADAM = (*learning.ADAM[:2], float(variant.split("-", 1)[1]))
     cfg = _config(conv_bias_init, scale)
     scene = render.scene_of(cfg)
     params_all, _ = cache.pretrain(cfg, seeds)
@@ -154,9 +173,10 @@ def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "pape
     train = data.training_sets(cfg, keys)
     skills = jnp.asarray([SKILLS.index(s) for s in cfg.main.skills], jnp.int32)
     etas = jnp.asarray(training.stage_etas(cfg, cfg.main), jnp.float32)
-    step, stats = _step_fn(cfg, scene, cfg.main.skills, etas)
+    step, stats = _step_fn(cfg, scene, cfg.main.skills, etas, variant)
     probes = [p for p in PROBES if p <= iterations]
     result = {"seeds": list(seeds), "iterations": iterations, "scale": scale,
+              "variant": variant, "adam": list(learning.ADAM),
               "conv_bias_init": conv_bias_init, "probes": probes, "skills": list(SKILLS),
               "pointing_error_kinds": ["stopped early (base)", "a column off",
                                        "another column", "went on (pointed at base)"],
@@ -198,11 +218,15 @@ def main():
     p.add_argument("--iterations", type=int, default=100)
     p.add_argument("--conv-bias-init", type=float, default=-0.2)
     p.add_argument("--scale", default="paper", choices=("quick", "paper"))
+    p.add_argument("--variant", default="defaults", choices=VARIANTS,
+                   help="the main training's optimizer: the defaults (Adam per loss, "
+                        "fresh), one Adam state for the summed update, or another "
+                        "epsilon")
     p.add_argument("--out", default="results/evidence/main-dip.json")
     args = p.parse_args()
     jcount.configure()
     write_result(args.out, instrument(args.seeds, args.iterations, args.conv_bias_init,
-                                      args.scale))
+                                      args.scale, args.variant))
     print(f"wrote {args.out}")
 
 
