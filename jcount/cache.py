@@ -58,11 +58,10 @@ def pretrain(cfg: Config, seeds, *, progress: bool = True, stop_after: int | Non
     return load_pretrained(cfg, seeds)
 
 
-def _pretrain_missing(cfg: Config, seeds, digest: str, progress, stop_after, on_chunk,
+def _pretrain_missing(cfg: Config, missing, digest: str, progress, stop_after, on_chunk,
                       clock) -> None:
     # all made meanwhile by the process that held the lock, or none
-    if any(not seed_file(cfg, s).exists() for s in seeds):
-        missing = seeds
+    if any(not seed_file(cfg, s).exists() for s in missing):
         stages = cfg.pretraining
         ckpt_path = _pretrained_dir(cfg) / f"checkpoint-{digest}.npz"
         resume = (read_checkpoint(ckpt_path, digest, missing, cfg, stages)
