@@ -40,11 +40,13 @@ class NetworkConfig:
     hidden3_activation: str = "tanh"
     hidden4_activation: str = "sigmoid"
     # Every conv filter's bias at initialisation (SPEC 5a: the initialisation is a
-    # calibration knob). 0.0 is Keras' zeros; a negative value starts the camera noise of
-    # the black background below the ReLU, so Hidden 3's 8778 inputs start near zero
-    # (../shared/evidence/hidden3-collapse.md). Read only by ``network.init_params``:
-    # no compiled program depends on it.
-    conv_bias_init: float = 0.0
+    # calibration knob). 0.0 is Keras' zeros (the value before the calibration's fourth
+    # phase, config.UNCALIBRATED); a negative value starts the camera noise of the black
+    # background below the ReLU, so Hidden 3's 8778 inputs start near zero
+    # (../shared/evidence/hidden3-collapse.md). -0.2 was chosen by
+    # results/sweeps/calibration4 on the precondition alone. Read only by
+    # ``network.init_params``: no compiled program depends on it.
+    conv_bias_init: float = -0.2
 
     def conv_shape(self) -> tuple[int, int]:
         """Spatial size after the valid convolution."""
@@ -171,13 +173,20 @@ class Config:
             del d["closed_share"]
         if d["rendering"] == "standard":    # and as before renderings existed
             del d["rendering"]
-        if d["network"]["conv_bias_init"] == 0:     # and before the conv biases' knob
+        return d
+
+    def _keyed(self) -> dict:
+        """``to_dict`` as the digests see it: the conv biases' start is left out at 0.0,
+        so a config reads as before the knob existed (0.0 then), whatever the default is
+        now. (Not in ``to_dict``: a dict without it would read back at the default.)"""
+        d = self.to_dict()
+        if d["network"]["conv_bias_init"] == 0:
             del d["network"]["conv_bias_init"]
         return d
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
-        d = self.to_dict()
+        d = self._keyed()
         keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
                                   "train_batches", "test_batches", "rendering")
                 + TRAINING_FIELDS if k in d}
@@ -185,16 +194,18 @@ class Config:
         return _digest(keep)
 
     def digest(self) -> str:
-        return _digest(self.to_dict())
+        return _digest(self._keyed())
 
 
 # The Config fields of how a network is trained (the calibration's knobs), and their
-# values before the calibration: what the evidence experiments (experiments/)
-# measured against, and what jcount/studies/uncalibrated*.toml keep reachable.
+# values before the calibration (with the conv biases' start before its fourth phase):
+# what the evidence experiments (experiments/) measured against, and what
+# jcount/studies/uncalibrated*.toml keep reachable.
 TRAINING_FIELDS = ("feedback", "closed_share", "targets", "optimizer", "momentum",
                    "rate_scale")
 UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
-                "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0}
+                "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0,
+                "network": NetworkConfig(conv_bias_init=0.0)}
 
 # Bump when a change to the code changes what a pre-trained network is (4: the per-step
 # accuracies join the metrics).

@@ -277,6 +277,7 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
                     rows)
     cal = {f: getattr(cfg, f) for f in config_mod.TRAINING_FIELDS
            if f != "closed_share" or cfg.feedback == "mix"}
+    cal["conv biases from"] = cfg.network.conv_bias_init
     lines += ["", "Training: " + ", ".join(f"{k} {v}" for k, v in cal.items()) +
               f", reduction {cfg.reduction} (the calibrated unknowns: docs/design.md, "
               f"Calibration)."]

@@ -1,5 +1,6 @@
 """The validated config: the paper's values, errors that name the field, TOML round trip."""
 import dataclasses
+import pathlib
 
 import pytest
 
@@ -52,17 +53,28 @@ def test_bad_values_name_their_field(change, field):
         dataclasses.replace(studies.study_config(2, "paper"), **change)
 
 
-def test_conv_bias_init_starts_the_conv_biases_and_keeps_old_digests():
+def test_conv_bias_init_starts_the_conv_biases_and_keeps_old_digests(tmp_path):
     import jax
     from jcount import network
-    cfg = studies.study_config(2, "paper")
-    moved = dataclasses.replace(cfg, network=NetworkConfig(conv_bias_init=-0.2))
-    # 0.0 is the value before the knob existed: the same digests, the field not written
-    assert "conv_bias_init" not in cfg.to_dict()["network"]
-    assert moved.to_dict()["network"]["conv_bias_init"] == -0.2
+    moved = studies.study_config(2, "paper")
+    assert moved.network.conv_bias_init == -0.2      # calibration4's choice, the default
+    cfg = dataclasses.replace(moved, network=NetworkConfig(conv_bias_init=0.0))
+    # 0.0 is the value before the knob existed: the digests are those of before (Study 2
+    # at paper scale as committed before the calibration's fourth phase), and the key
+    # leaves the field out; -0.2 keys other networks
+    assert cfg.digest() == "90c83f1892ec4480"
+    assert "conv_bias_init" not in cfg._keyed()["network"]
     assert moved.pretraining_key() != cfg.pretraining_key()
     assert moved.digest() != cfg.digest()
-    assert config.from_dict(moved.to_dict()) == moved
+    # a dict or a file reads back as the config it was, at 0.0 too (not at the default)
+    for c in (cfg, moved):
+        assert config.from_dict(c.to_dict()) == c
+        (tmp_path / "c.toml").write_text(config.to_toml(c))
+        assert config.load_toml(tmp_path / "c.toml") == c
+    # the values before the calibration start the conv biases at 0.0
+    assert Config(**config.UNCALIBRATED).network.conv_bias_init == 0.0
+    uncalibrated = pathlib.Path(studies.__file__).parent / "uncalibrated2.toml"
+    assert studies.study_config(str(uncalibrated)).network.conv_bias_init == 0.0
     p0 = network.init_params(jax.random.key(0), cfg.network)
     p1 = network.init_params(jax.random.key(0), moved.network)
     assert (p1["conv"]["b"] == -0.2).all() and (p0["conv"]["b"] == 0).all()

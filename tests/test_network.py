@@ -46,7 +46,10 @@ def test_shapes_and_glorot_init():
     limit = np.sqrt(6 / (8778 + 130))
     w3 = np.asarray(p["hidden3"]["w"])
     assert np.abs(w3).max() <= limit and np.abs(w3).max() > 0.99 * limit
-    assert all(np.all(np.asarray(layer["b"]) == 0) for layer in p.values())
+    # zero biases but the conv layer's, at the calibrated start (calibration4)
+    assert np.all(np.asarray(p["conv"]["b"]) == np.float32(-0.2))
+    assert all(np.all(np.asarray(layer["b"]) == 0) for name, layer in p.items()
+               if name != "conv")
 
 
 def test_zero_network_losses_by_hand(scene):
