@@ -2,7 +2,8 @@
 and what Adam does before one.
 
     python experiments/loss_spikes.py count DIR [DIR ...]
-    python experiments/loss_spikes.py trace [--seeds 10 26] [--conv-bias-init 0.0]
+    python experiments/loss_spikes.py trace [--seeds 10 26] [--conv-bias-init -0.2]
+                                            [--iterations 1300]
 
 A spike: an iteration past 300 whose loss is more than 8x the median of the 50 before it
 (each loss of each stage on its own). ``count`` reads the per-iteration losses of runs
@@ -113,11 +114,15 @@ def _stats_fn(cfg, scene, skills, etas):
     return jax.jit(step), jax.jit(stats)
 
 
-def trace(seeds, conv_bias_init: float) -> dict:
+def trace(seeds, conv_bias_init: float | None, iterations: int | None = None) -> dict:
     cfg = studies.pretraining_config("paper")
-    cfg = dataclasses.replace(cfg, network=dataclasses.replace(
-        cfg.network, conv_bias_init=conv_bias_init))
+    if conv_bias_init is not None:
+        cfg = dataclasses.replace(cfg, network=dataclasses.replace(
+            cfg.network, conv_bias_init=conv_bias_init))
+    conv_bias_init = cfg.network.conv_bias_init
     stage = cfg.pretraining[0]
+    if iterations is not None:          # stop early, past the spikes one is after
+        stage = dataclasses.replace(stage, iterations=iterations)
     scene = render.scene_of(cfg)
     keys = data.seed_keys(seeds)
     params_all = data.init_params(cfg, keys)
@@ -163,7 +168,10 @@ def main():
     c.add_argument("dirs", nargs="+")
     t = sub.add_parser("trace")
     t.add_argument("--seeds", type=int, nargs="+", default=[10, 26])
-    t.add_argument("--conv-bias-init", type=float, default=0.0)
+    t.add_argument("--conv-bias-init", type=float, default=None,
+                   help="the conv biases' start (default: the config's)")
+    t.add_argument("--iterations", type=int, default=None,
+                   help="stop the gesture pre-training after this many")
     p.add_argument("--out", default="results/evidence/loss-spikes.json")
     args = p.parse_args()
     jcount.configure()
@@ -175,7 +183,8 @@ def main():
         result = {"mode": "count", "rule": f"loss > {FACTOR} x the median of the "
                   f"{WINDOW} iterations before, past iteration {AFTER}", "rows": rows}
     else:
-        result = {"mode": "trace", **trace(args.seeds, args.conv_bias_init)}
+        result = {"mode": "trace", **trace(args.seeds, args.conv_bias_init,
+                                             args.iterations)}
     write_result(args.out, result)
     print(f"wrote {args.out}")
 

@@ -5,7 +5,8 @@ time, one iteration at a time, with the project's own update (``learning.train_s
 on the main training's own data.
 
     python experiments/main_dip.py [--seeds 0 1 2 3] [--iterations 100]
-        [--conv-bias-init -0.2] [--variant defaults|one-state|epsilon-1e-3|...]
+        [--conv-bias-init -0.2] [--trigger-init-scale 1.0]
+        [--variant defaults|one-state|epsilon-1e-3|...]
 
 At each probe iteration (0, 1, 2, 3, 5, 10, 20, 30, 50, 75, 100, ...):
 - skills 1-3 in the closed loop on 100 fixed test layouts (per sequence, as evaluated:
@@ -46,10 +47,10 @@ KEPT = ("do_nothing", "pointing", "recitation")
 PROBES = (0, 1, 2, 3, 5, 10, 20, 30, 50, 75, 100, 150, 200, 300, 400, 500)
 
 
-def _config(conv_bias_init: float, scale: str = "paper"):
+def _config(conv_bias_init: float, scale: str = "paper", trigger_init_scale: float = 1.0):
     cfg = studies.study_config(2, scale)
     return dataclasses.replace(cfg, network=dataclasses.replace(
-        cfg.network, conv_bias_init=conv_bias_init))
+        cfg.network, conv_bias_init=conv_bias_init, trigger_init_scale=trigger_init_scale))
 
 
 def _states(params, net: NetworkConfig, scene, balls, seqs):
@@ -163,10 +164,10 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
 
 
 def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "paper",
-               variant: str = "defaults") -> dict:
+               variant: str = "defaults", trigger_init_scale: float = 1.0) -> dict:
     if variant.startswith("epsilon-"):          # Adam's epsilon, read when traced
         learning.ADAM = (*learning.ADAM[:2], float(variant.split("-", 1)[1]))
-    cfg = _config(conv_bias_init, scale)
+    cfg = _config(conv_bias_init, scale, trigger_init_scale)
     scene = render.scene_of(cfg)
     params_all, _ = cache.pretrain(cfg, seeds)
     keys = data.seed_keys(seeds)
@@ -177,7 +178,8 @@ def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "pape
     probes = [p for p in PROBES if p <= iterations]
     result = {"seeds": list(seeds), "iterations": iterations, "scale": scale,
               "variant": variant, "adam": list(learning.ADAM),
-              "conv_bias_init": conv_bias_init, "probes": probes, "skills": list(SKILLS),
+              "conv_bias_init": conv_bias_init, "trigger_init_scale": trigger_init_scale,
+              "probes": probes, "skills": list(SKILLS),
               "pointing_error_kinds": ["stopped early (base)", "a column off",
                                        "another column", "went on (pointed at base)"],
               "per_seed": []}
@@ -217,6 +219,8 @@ def main():
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     p.add_argument("--iterations", type=int, default=100)
     p.add_argument("--conv-bias-init", type=float, default=-0.2)
+    p.add_argument("--trigger-init-scale", type=float, default=1.0,
+                   help="a factor on Hidden 4's trigger rows at initialisation")
     p.add_argument("--scale", default="paper", choices=("quick", "paper"))
     p.add_argument("--variant", default="defaults", choices=VARIANTS,
                    help="the main training's optimizer: the defaults (Adam per loss, "
@@ -226,7 +230,7 @@ def main():
     args = p.parse_args()
     jcount.configure()
     write_result(args.out, instrument(args.seeds, args.iterations, args.conv_bias_init,
-                                      args.scale, args.variant))
+                                      args.scale, args.variant, args.trigger_init_scale))
     print(f"wrote {args.out}")
 
 

@@ -28,6 +28,12 @@ OPTIMIZERS = ("sgd", "adam")
 SCALES = ("quick", "paper")
 
 
+# The network fields read by the initialisation alone (no compiled program depends on
+# them), each with the value it had before it existed: a config at that value has the
+# digests of before.
+INIT_ONLY = {"conv_bias_init": 0.0, "trigger_init_scale": 1.0}
+
+
 @dataclass(frozen=True)
 class NetworkConfig:
     """The network of design.md "The network"; defaults are the paper's Table 1."""
@@ -47,6 +53,12 @@ class NetworkConfig:
     # results/sweeps/calibration4 on the precondition alone. Read only by
     # ``network.init_params``: no compiled program depends on it.
     conv_bias_init: float = -0.2
+    # A factor on the Glorot draw of Hidden 4's two trigger rows (its input weights from
+    # the gesture and number triggers) at initialisation, also an initialisation knob:
+    # how strongly Hidden 4 starts apart between trigger on and off may decide whether
+    # pointing is learned from the gesture trigger or from the visual line, which the
+    # pre-training never shows apart (results/evidence/main-dip.md). 1.0: Glorot's.
+    trigger_init_scale: float = 1.0
 
     def conv_shape(self) -> tuple[int, int]:
         """Spatial size after the valid convolution."""
@@ -176,12 +188,14 @@ class Config:
         return d
 
     def _keyed(self) -> dict:
-        """``to_dict`` as the digests see it: the conv biases' start is left out at 0.0,
-        so a config reads as before the knob existed (0.0 then), whatever the default is
-        now. (Not in ``to_dict``: a dict without it would read back at the default.)"""
+        """``to_dict`` as the digests see it: an initialisation knob at its value from
+        before it existed (``INIT_ONLY``: the conv biases' start at 0.0) is left out, so
+        the config reads as before, whatever the default is now. (Not in ``to_dict``: a
+        dict without it would read back at the default.)"""
         d = self.to_dict()
-        if d["network"]["conv_bias_init"] == 0:
-            del d["network"]["conv_bias_init"]
+        for f, before in INIT_ONLY.items():
+            if d["network"][f] == before:
+                del d["network"][f]
         return d
 
     def pretraining_key(self) -> str:
@@ -253,6 +267,10 @@ def _check_network(net: NetworkConfig) -> None:
     if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
             or abs(b) > 10:
         _fail("network.conv_bias_init", f"must be a finite number in -10..10, got {b!r}")
+    s = net.trigger_init_scale
+    if isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) \
+            or not 0 <= s <= 100:
+        _fail("network.trigger_init_scale", f"must be a finite number in 0..100, got {s!r}")
     if min(net.pooled_shape()) < 1:
         _fail("network.pool", f"pool {net.pool} leaves no pixels after a "
                               f"{net.kernel} x {net.kernel} convolution")

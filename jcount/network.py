@@ -22,7 +22,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jcount.config import ACTIVATIONS, FEEDBACKS, NetworkConfig
+from jcount.config import ACTIVATIONS, FEEDBACKS, INIT_ONLY, NetworkConfig
 from jcount.scene import postures, render
 from jcount.skills import N_STEPS, MAX_WORD, Targets, nearest_posture
 
@@ -75,7 +75,7 @@ def shape_only(net: NetworkConfig) -> NetworkConfig:
 def computed(net: NetworkConfig) -> NetworkConfig:
     """``net`` without what only its initialisation reads: what a compiled program of it
     depends on."""
-    return dataclasses.replace(net, conv_bias_init=0.0)
+    return dataclasses.replace(net, **INIT_ONLY)
 
 
 def with_activations(net: NetworkConfig, codes: jax.Array) -> NetworkConfig:
@@ -91,8 +91,9 @@ def _glorot(key: jax.Array, shape: tuple[int, ...], fan_in: int, fan_out: int) -
 
 
 def init_params(key: jax.Array, net: NetworkConfig) -> Params:
-    """Glorot-uniform weights from ``key``; zero biases but the conv layer's, which start
-    at ``net.conv_bias_init`` (design.md "The network")."""
+    """Glorot-uniform weights from ``key``, Hidden 4's two trigger rows times
+    ``net.trigger_init_scale``; zero biases but the conv layer's, which start at
+    ``net.conv_bias_init`` (design.md "The network")."""
     k = net.kernel
     flat = net.flat_size()
     keys = dict(zip(("conv", "hidden3", "hidden4", "context", "number", "gesture"),
@@ -104,7 +105,8 @@ def init_params(key: jax.Array, net: NetworkConfig) -> Params:
         "hidden3": {"w": _glorot(keys["hidden3"], (flat, net.hidden3), flat, net.hidden3),
                     "b": z(net.hidden3)},
         "hidden4": {"w": _glorot(keys["hidden4"], (net.hidden3 + N_TRIGGERS, net.hidden4),
-                                 net.hidden3 + N_TRIGGERS, net.hidden4),
+                                 net.hidden3 + N_TRIGGERS, net.hidden4)
+                    .at[net.hidden3:].multiply(net.trigger_init_scale),
                     "u": _glorot(keys["context"], (net.hidden4, net.hidden4),
                                  net.hidden4, net.hidden4),
                     "b": z(net.hidden4)},

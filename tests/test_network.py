@@ -263,3 +263,29 @@ def test_targets_drive_the_number_loss(scene):
     want = 10 * (6 * -np.log(p10) + 9 * -np.log(p_other))
     np.testing.assert_allclose(l_ten, want, rtol=1e-5)
     np.testing.assert_allclose(l_zero, 10 * 15 * np.log(11), rtol=1e-6)
+
+
+def test_trigger_init_scale_scales_the_trigger_rows_alone():
+    import dataclasses
+    from jcount import studies
+    net = NetworkConfig()
+    base = network.init_params(jax.random.key(3), net)
+    big = network.init_params(jax.random.key(3),
+                              dataclasses.replace(net, trigger_init_scale=8.0))
+    w0, w1 = np.asarray(base["hidden4"]["w"]), np.asarray(big["hidden4"]["w"])
+    # the same draw: Hidden 3's rows as they were, the two trigger rows times 8 (exact:
+    # a power of two)
+    assert (w1[:net.hidden3] == w0[:net.hidden3]).all()
+    assert (w1[net.hidden3:] == 8 * w0[net.hidden3:]).all() and w1.shape[0] == net.hidden3 + 2
+    for layer in base:
+        for leaf in base[layer]:
+            if (layer, leaf) != ("hidden4", "w"):
+                assert (np.asarray(base[layer][leaf]) == np.asarray(big[layer][leaf])).all()
+    # at 1.0 (Glorot's) the digests are those of before the knob; a compiled program
+    # never depends on it
+    cfg = studies.study_config(2)
+    moved = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network,
+                                                                 trigger_init_scale=8.0))
+    assert "trigger_init_scale" not in cfg._keyed()["network"]
+    assert moved.digest() != cfg.digest() and moved.pretraining_key() != cfg.pretraining_key()
+    assert network.computed(moved.network) == network.computed(cfg.network)

@@ -9,7 +9,7 @@ import json
 from typing import NamedTuple
 
 from jcount import cost
-from jcount.config import Config
+from jcount.config import INIT_ONLY, Config
 
 # the stage fields and network fields a program traces (they never split a group)
 _TRACED_STAGE = ("eta_num", "eta_gest", "iterations")
@@ -37,7 +37,8 @@ def _shape_key(cfg: Config, widths: bool) -> str:
     d = cfg.to_dict()
     for f in _ACT_FIELDS:
         d["network"].pop(f)
-    d["network"].pop("conv_bias_init", None)    # read by the initialisation alone
+    for f in INIT_ONLY:                         # read by the initialisation alone
+        d["network"].pop(f, None)
     if not widths:
         d["network"].pop("hidden3")
         d["network"].pop("hidden4")

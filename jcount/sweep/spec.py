@@ -174,7 +174,8 @@ def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds
         shape = " x ".join(str(len(v)) for v in axes.values())
         _fail(where, f"the grid has {n_points:,} points ({shape}), more than "
                      f"{MAX_POINTS:,}: use fewer axes or values")
-    traced = _TRACED_STAGE + _ACT_FIELDS + ("rate_scale", "closed_share", "conv_bias_init")
+    traced = _TRACED_STAGE + _ACT_FIELDS + ("rate_scale", "closed_share",
+                                             *config_mod.INIT_ONLY)
     shared = math.prod(len(v) for name, v in axes.items() if fields[name][2] in traced)
     limit = available_bytes() if memory_limit is None else memory_limit
     need = estimated_bytes(base, shared * n_seeds)
