@@ -4,6 +4,7 @@ and what Adam does before one.
     python experiments/loss_spikes.py count DIR [DIR ...]
     python experiments/loss_spikes.py trace [--seeds 10 26] [--conv-bias-init -0.2]
                                             [--iterations 1300]
+    python experiments/loss_spikes.py around --seed 101 --spike 947
 
 A spike: an iteration past 300 whose loss is more than 8x the median of the 50 before it
 (each loss of each stage on its own). ``count`` reads the per-iteration losses of runs
@@ -161,6 +162,45 @@ def trace(seeds, conv_bias_init: float | None, iterations: int | None = None) ->
     return result
 
 
+def around(seed: int, spike: int, before: int = 5, after: int = 4,
+           conv_bias_init: float | None = None) -> dict:
+    """Is a spike the batch or the network? Train ``seed``'s gesture pre-training to
+    ``spike - before``, then for each iteration up to ``spike + after`` the loss of the
+    current parameters on a panel of batches (those of iterations spike - before ..
+    spike + after), before that iteration's update: a row high on every batch says the
+    parameters went bad; a column high on every row says the batch is hard."""
+    cfg = studies.pretraining_config("paper")
+    if conv_bias_init is not None:
+        cfg = dataclasses.replace(cfg, network=dataclasses.replace(
+            cfg.network, conv_bias_init=conv_bias_init))
+    stage = cfg.pretraining[0]
+    scene = render.scene_of(cfg)
+    keys = data.seed_keys([seed])
+    params = jax.tree.map(lambda a: a[0], data.init_params(cfg, keys))
+    train = data.training_sets(cfg, keys)
+    skills = jnp.asarray([SKILLS.index(s) for s in stage.skills], jnp.int32)
+    etas = jnp.asarray(training.stage_etas(cfg, stage), jnp.float32)
+    step, _ = _stats_fn(cfg, scene, stage.skills, etas)
+    net = cfg.network
+    loss_of = jax.jit(lambda p, b: learning.losses(p, net, scene, b, cfg.reduction, "local",
+                                                   cfg.feedback)[0].gesture)
+    batch = lambda it: learning.Batch(layouts_mod.Layouts(
+        train.columns[0, it % cfg.train_batches], train.keys[0, it % cfg.train_batches]),
+        skills)
+    state = learning.init_opt_state(params, cfg.optimizer)
+    panel = list(range(spike - before, spike + after + 1))
+    rows, own = [], []
+    for it in range(spike + after + 1):
+        if it >= spike - before:
+            rows.append([float(loss_of(params, batch(b))) for b in panel])
+        params, state, ls = step(params, state, batch(it))
+        own.append(float(ls.gesture))
+    print(f"seed {seed}: own losses {np.round(own[spike - before:], 3).tolist()}", flush=True)
+    return {"seed": seed, "spike": spike, "iterations": panel, "batches": panel,
+            "loss": rows, "own_loss": own[spike - before:],
+            "conv_bias_init": cfg.network.conv_bias_init}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="mode", required=True)
@@ -172,6 +212,10 @@ def main():
                    help="the conv biases' start (default: the config's)")
     t.add_argument("--iterations", type=int, default=None,
                    help="stop the gesture pre-training after this many")
+    a = sub.add_parser("around")
+    a.add_argument("--seed", type=int, required=True)
+    a.add_argument("--spike", type=int, required=True)
+    a.add_argument("--conv-bias-init", type=float, default=None)
     p.add_argument("--out", default="results/evidence/loss-spikes.json")
     args = p.parse_args()
     jcount.configure()
@@ -182,6 +226,9 @@ def main():
                   f"{r['runs']} runs spike")
         result = {"mode": "count", "rule": f"loss > {FACTOR} x the median of the "
                   f"{WINDOW} iterations before, past iteration {AFTER}", "rows": rows}
+    elif args.mode == "around":
+        result = {"mode": "around", **around(args.seed, args.spike,
+                                             conv_bias_init=args.conv_bias_init)}
     else:
         result = {"mode": "trace", **trace(args.seeds, args.conv_bias_init,
                                              args.iterations)}
