@@ -62,6 +62,49 @@ def _count_arrays(z, stages, seeds, name: str) -> list[dict]:
     return out
 
 
+def _ratio(loss: np.ndarray) -> np.ndarray:
+    """Each iteration's loss over the median of the WINDOW before it (NaN before)."""
+    r = np.full(len(loss), np.nan)
+    for t in range(WINDOW, len(loss)):
+        r[t] = loss[t] / np.median(loss[t - WINDOW:t])
+    return r
+
+
+def same_batches(d: Path, stage: str = "gesture_pretraining", batches: int = 1000) -> dict:
+    """Is a spike its batch? A sweep's points train each seed on the same batches (the
+    data depend on the seed alone), so at a spike's iteration the other points' loss
+    ratio says whether that batch is hard for every network; the same point's ratio on
+    the same batch ``batches`` iterations away (its other pass) says whether it stays
+    hard once learned. Beside them, how often any iteration's ratio exceeds 2 and 8."""
+    curves = {}
+    for g in sorted((d / "groups").glob("g*.npz")):
+        if ".checkpoint" in g.name:
+            continue
+        z = np.load(g)
+        points, seeds = z["points"].tolist(), z["seeds"].tolist()
+        loss = z[f"{stage}/loss"]
+        for pi, p in enumerate(points):
+            for si, seed in enumerate(seeds):
+                curves[(p, seed)] = _ratio(loss[pi * len(seeds) + si, :, 1])
+    points = sorted({p for p, _ in curves})
+    other, again = [], []
+    for (p, seed), r in curves.items():
+        for t in range(AFTER, len(r)):
+            if r[t] > FACTOR:
+                other += [curves[(q, seed)][t] for q in points if q != p]
+                u = t + batches if t + batches < len(r) else t - batches
+                if u >= WINDOW:
+                    again.append(r[u])
+    every = np.concatenate([r[AFTER:] for r in curves.values()])
+    share = lambda a, x: float(np.mean(np.asarray(a) > x))
+    return {"where": str(d), "stage": stage,
+            "other_points_at_a_spike": {"n": len(other), "median": float(np.median(other)),
+                                        "above_2": share(other, 2), "above_8": share(other, 8)},
+            "same_batch_other_pass": {"n": len(again), "median": float(np.median(again)),
+                                      "above_2": share(again, 2), "above_8": share(again, 8)},
+            "every_iteration": {"above_2": share(every, 2), "above_8": share(every, 8)}}
+
+
 def count(dirs) -> list[dict]:
     rows = []
     for d in map(Path, dirs):
@@ -224,8 +267,14 @@ def main():
         for r in rows:
             print(f"{r['where']} {r['stage']} {r['loss']}: {r['runs_with_spikes']} of "
                   f"{r['runs']} runs spike")
+        same = [same_batches(Path(d)) for d in args.dirs if (Path(d) / "groups").exists()]
+        for x in same:
+            print(f"{x['where']}: at a spike, the other points' ratio "
+                  f"{x['other_points_at_a_spike']}; the same batch's other pass "
+                  f"{x['same_batch_other_pass']}; every iteration {x['every_iteration']}")
         result = {"mode": "count", "rule": f"loss > {FACTOR} x the median of the "
-                  f"{WINDOW} iterations before, past iteration {AFTER}", "rows": rows}
+                  f"{WINDOW} iterations before, past iteration {AFTER}", "rows": rows,
+                  "same_batches": same}
     elif args.mode == "around":
         result = {"mode": "around", **around(args.seed, args.spike,
                                              conv_bias_init=args.conv_bias_init)}
