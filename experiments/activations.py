@@ -10,6 +10,7 @@ recitation's number accuracy at the end of each pre-training, per activation cho
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -21,7 +22,6 @@ import jcount
 from jcount import data, studies, training
 from jcount.metrics import select
 from jcount.config import UNCALIBRATED
-from jcount.config import NetworkConfig
 
 from _common import write_result
 
@@ -37,9 +37,9 @@ def compare(names, seeds) -> dict:
     out = {"seeds": list(seeds), "protocol": "both pre-trainings, paper scale"}
     for name in names:
         conv, h3, h4 = CHOICES[name]
-        net = NetworkConfig(conv_activation=conv, hidden3_activation=h3,
-                            hidden4_activation=h4)
-        cfg = studies.pretraining_config("paper", network=net, **UNCALIBRATED)
+        net = dataclasses.replace(UNCALIBRATED["network"], conv_activation=conv,
+                                  hidden3_activation=h3, hidden4_activation=h4)
+        cfg = studies.pretraining_config("paper", **{**UNCALIBRATED, "network": net})
         t = time.time()
         params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:

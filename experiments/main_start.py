@@ -10,7 +10,11 @@ first 50 iterations, x0.3 for the next 50; each step a stage of its own, so Adam
 starts fresh at each, and its evaluations use that stage's own fresh test layouts: an
 approximation of a warm-up that needs no new config value).
 
-    python experiments/main_start.py [--seeds 4] [--iterations 150]
+    python experiments/main_start.py [--seeds 4] [--iterations 150] [--conv-bias-init 0.0]
+
+The conv biases start at 0.0 unless told otherwise: the value its committed file was made
+with, before the calibration's fourth phase chose -0.2 (main_dip.py measures the dip at
+-0.2).
 
 writes ``results/evidence/main-start.json``: per variant, the mean over seeds of
 do-nothing's, recitation's and counting with pointing's number accuracy and pointing's
@@ -49,9 +53,11 @@ KEPT = ("do_nothing", "pointing", "recitation")
 STEP = 50   # iterations per ramp step (one evaluation interval)
 
 
-def compare(n_seeds: int, iterations: int) -> dict:
+def compare(n_seeds: int, iterations: int, conv_bias_init: float = 0.0) -> dict:
     seeds = list(range(n_seeds))
     base = studies.study_config(2, "paper")
+    base = dataclasses.replace(base, network=dataclasses.replace(
+        base.network, conv_bias_init=conv_bias_init))
     out = {"seeds": seeds, "iterations": iterations, "variants": {}}
     for name, values in VARIANTS.items():
         values = dict(values)
@@ -93,10 +99,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--iterations", type=int, default=150)
+    ap.add_argument("--conv-bias-init", type=float, default=0.0)
     ap.add_argument("--out", default="results/evidence/main-start.json")
     args = ap.parse_args()
     jcount.configure()
-    result = compare(args.seeds, args.iterations)
+    result = compare(args.seeds, args.iterations, args.conv_bias_init)
     write_result(args.out, result)
     print(json.dumps(result, indent=2))
 
