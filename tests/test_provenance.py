@@ -12,8 +12,11 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "results"
 ENTRIES = tomllib.loads((RESULTS / "provenance.toml").read_text())
 # current: the recorded commit's code makes it, and the code it runs has not changed
-# since in what decides the result; measurement: a timing on the machine it names
-STATUSES = ("current", "measurement")
+# since in what decides the result; measurement: a timing on the machine it names;
+# superseded: made before a change of a default (`superseded_by`, a later commit) that
+# its command now follows, its config.toml keeping the values it was made with, until
+# its rerun replaces it
+STATUSES = ("current", "measurement", "superseded")
 
 
 def _git(*args) -> subprocess.CompletedProcess:
@@ -49,6 +52,7 @@ def test_every_result_is_listed_with_its_command():
         assert (RESULTS / name).exists(), f"provenance lists {name}, which is not there"
         assert e["command"].split()[0] in ("jcount", "python", "rm"), name
         assert e["status"] in STATUSES, name
+        assert (e["status"] == "superseded") == ("superseded_by" in e), name
 
 
 def _full_history() -> bool:
@@ -62,6 +66,11 @@ def test_each_commit_is_in_the_history_and_summaries_agree():
         full = _git("rev-parse", "--verify", "-q", e["commit"] + "^{commit}").stdout.strip()
         assert full, f"{name}: commit {e['commit']} is not in this repository"
         assert _git("merge-base", "--is-ancestor", full, "HEAD").returncode == 0, name
+        if e["status"] == "superseded":
+            later = _git("rev-parse", "--verify", "-q",
+                         e["superseded_by"] + "^{commit}").stdout.strip()
+            assert later and later != full, (name, e["superseded_by"])
+            assert _git("merge-base", "--is-ancestor", full, later).returncode == 0, name
         summary = RESULTS / name / "summary.json"
         if summary.exists():
             recorded = json.loads(summary.read_text()).get("commit")
