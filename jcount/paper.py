@@ -110,7 +110,7 @@ def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = 
         timing[f"study{n}"] = round(time.time() - t, 1) + (
             timing.get(f"study{n}", 0.0) if states[n] == "resume" else 0.0)
         _write_timing(out, timing)
-    return write_index(out, scale, seeds)
+    return write_index(out, scale, seeds, configs, pre_cfg)
 
 
 def _read_timing(out: Path) -> dict:
@@ -218,30 +218,47 @@ def study_rows(study: int, st: dict) -> list[list[str]]:
 HEADER = ["study", "finding (paper)", "paper", "ours", "holds?"]
 
 
-def findings_table(base: str | Path, scale: str = "paper") -> list[str]:
+def findings_table(base: str | Path, scale: str = "paper", configs: dict | None = None,
+                   pretraining: Config | None = None) -> list[str]:
     """The findings table of the pre-training and Studies 1-3 in ``base`` (folders named
-    as ``folder_names``), as markdown lines: the README's table."""
+    as ``folder_names``), as markdown lines: the README's table. A folder made with other
+    values than ``configs`` / ``pretraining`` (default: the packaged studies at
+    ``scale``, today's defaults) says so in its rows."""
     base = Path(base)
     names = folder_names(scale)
     pre = base / names["pretraining"] / "summary.json"
     if not pre.exists():
         raise JcountError(f"{pre.parent} holds no pre-training summary: run `jcount paper "
                           f"--out {base}` (or `jcount pretrain`) first")
-    stats = {}
+    stats, earlier = {}, {}
     for n in STUDIES:
-        stats[n] = analysis.study_statistics(analysis.load_run(base / names[n]))
-    rows = pretraining_rows(read_json(pre, "pre-training summary")) + kept_rows(stats)
+        loaded = analysis.load_run(base / names[n])
+        stats[n] = analysis.study_statistics(loaded)
+        expected = configs[n] if configs else studies.study_config(n, scale)
+        if loaded.config.digest() != expected.digest():
+            earlier[f"Study {n}"] = f"Study {n} ({OTHER_VALUES})"
+    summary = read_json(pre, "pre-training summary")
+    expected = pretraining or studies.pretraining_config(scale)
+    if summary.get("pretraining_key") != expected.pretraining_key():
+        earlier["pre-training"] = f"pre-training ({OTHER_VALUES})"
+    rows = pretraining_rows(summary) + kept_rows(stats)
     for n in STUDIES:
         rows += (length_rows(stats[n]) if len(stats[n]["lengths"]) > 1 else [])
         rows += study_rows(n, stats[n])
+    # a folder made with values other than today's defaults says so in its rows
+    rows = [[earlier.get(r[0], r[0])] + r[1:] for r in rows]
     return report._table(HEADER, rows)
+
+
+OTHER_VALUES = "not today's defaults: its config.toml"
 
 
 def seeds_of(base: Path, scale: str) -> list[int]:
     return read_run_config(base / folder_names(scale)[1] / "config.toml")[1]
 
 
-def index_text(out: Path, scale: str, seeds) -> str:
+def index_text(out: Path, scale: str, seeds, configs: dict | None = None,
+               pretraining: Config | None = None) -> str:
     names = folder_names(scale)
     timing = _read_timing(out)
     first, last = seeds[0], seeds[-1]
@@ -267,7 +284,8 @@ def index_text(out: Path, scale: str, seeds) -> str:
         lines.append(f"| {key if key == 'pretraining' else f'Study {key}'} | {link} | "
                      f"{took} |")
     lines += time_lines(out, names)
-    lines += ["", "## The paper's findings, here", ""] + findings_table(out, scale)
+    lines += ["", "## The paper's findings, here", ""] + findings_table(out, scale, configs,
+                                                                          pretraining)
     return "\n".join(lines) + "\n"
 
 
@@ -293,12 +311,13 @@ def time_lines(out: Path, names: dict) -> list[str]:
             + report._table(["stage"] + [k.replace("_", " ") for k in KINDS], rows))
 
 
-def write_index(out: str | Path, scale: str, seeds=None) -> Path:
+def write_index(out: str | Path, scale: str, seeds=None, configs: dict | None = None,
+                pretraining: Config | None = None) -> Path:
     out = Path(out)
     seeds = list(seeds) if seeds is not None else seeds_of(out, scale)
     path = out / "report.md"
     with atomic_path(path) as tmp:
-        tmp.write_text(index_text(out, scale, seeds))
+        tmp.write_text(index_text(out, scale, seeds, configs, pretraining))
     return path
 
 

@@ -102,8 +102,11 @@ def test_findings_table_rows(whole):
     from jcount import analysis, report
     out, _ = whole
     names = paper.folder_names("quick")
-    table = paper.findings_table(out, "quick")
+    table = paper.findings_table(out, "quick", _configs(), _pre())
     assert table[0] == "| " + " | ".join(paper.HEADER) + " |"
+    # against the packaged quick studies (not what made these folders) every row says so
+    other = paper.findings_table(out, "quick")
+    assert all(f"({paper.OTHER_VALUES})" in r for r in other[2:]) and len(other) == len(table)
     for n in (1, 2, 3):
         st = analysis.study_statistics(analysis.load_run(out / names[n]))
         at = st["by_length"][str(st["chosen_length"])]
