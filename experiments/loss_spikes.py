@@ -124,6 +124,16 @@ def count(dirs) -> list[dict]:
     return rows
 
 
+def _pretraining_config(conv_bias_init: float | None):
+    """The paper-scale pre-training, its conv biases from ``conv_bias_init`` (None: the
+    default)."""
+    cfg = studies.pretraining_config("paper")
+    if conv_bias_init is None:
+        return cfg
+    return dataclasses.replace(cfg, network=dataclasses.replace(
+        cfg.network, conv_bias_init=conv_bias_init))
+
+
 def _stats_fn(cfg, scene, skills, etas):
     net = cfg.network
     b1, b2, eps = learning.ADAM
@@ -159,10 +169,7 @@ def _stats_fn(cfg, scene, skills, etas):
 
 
 def trace(seeds, conv_bias_init: float | None, iterations: int | None = None) -> dict:
-    cfg = studies.pretraining_config("paper")
-    if conv_bias_init is not None:
-        cfg = dataclasses.replace(cfg, network=dataclasses.replace(
-            cfg.network, conv_bias_init=conv_bias_init))
+    cfg = _pretraining_config(conv_bias_init)
     conv_bias_init = cfg.network.conv_bias_init
     stage = cfg.pretraining[0]
     if iterations is not None:          # stop early, past the spikes one is after
@@ -212,10 +219,7 @@ def around(seed: int, spike: int, before: int = 5, after: int = 4,
     current parameters on a panel of batches (those of iterations spike - before ..
     spike + after), before that iteration's update: a row high on every batch says the
     parameters went bad; a column high on every row says the batch is hard."""
-    cfg = studies.pretraining_config("paper")
-    if conv_bias_init is not None:
-        cfg = dataclasses.replace(cfg, network=dataclasses.replace(
-            cfg.network, conv_bias_init=conv_bias_init))
+    cfg = _pretraining_config(conv_bias_init)
     stage = cfg.pretraining[0]
     scene = render.scene_of(cfg)
     keys = data.seed_keys([seed])

@@ -250,6 +250,12 @@ def _check_rate(where: str, value) -> None:
         _fail(where, f"must be a finite number >= 0, got {value}")
 
 
+def _check_number(where: str, value, low: float, high: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or not low <= value <= high:
+        _fail(where, f"must be a finite number in {low:g}..{high:g}, got {value!r}")
+
+
 def _check_choice(where: str, value, choices) -> None:
     if value not in choices:
         _fail(where, f"must be one of {', '.join(choices)}, got {value!r}")
@@ -263,14 +269,8 @@ def _check_network(net: NetworkConfig) -> None:
     _check_int("network.hidden4", net.hidden4, 1, 100_000)
     for name in ("conv_activation", "hidden3_activation", "hidden4_activation"):
         _check_choice(f"network.{name}", getattr(net, name), ACTIVATIONS)
-    b = net.conv_bias_init
-    if isinstance(b, bool) or not isinstance(b, (int, float)) or not math.isfinite(b) \
-            or abs(b) > 10:
-        _fail("network.conv_bias_init", f"must be a finite number in -10..10, got {b!r}")
-    s = net.trigger_init_scale
-    if isinstance(s, bool) or not isinstance(s, (int, float)) or not math.isfinite(s) \
-            or not 0 <= s <= 100:
-        _fail("network.trigger_init_scale", f"must be a finite number in 0..100, got {s!r}")
+    _check_number("network.conv_bias_init", net.conv_bias_init, -10, 10)
+    _check_number("network.trigger_init_scale", net.trigger_init_scale, 0, 100)
     if min(net.pooled_shape()) < 1:
         _fail("network.pool", f"pool {net.pool} leaves no pixels after a "
                               f"{net.kernel} x {net.kernel} convolution")
