@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import data, learning, studies, training
+from jcount import data, learning, optim, programs, studies
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
 from jcount.skills import SKILLS
@@ -136,7 +136,7 @@ def _pretraining_config(conv_bias_init: float | None):
 
 def _stats_fn(cfg, scene, skills, etas):
     net = cfg.network
-    b1, b2, eps = learning.ADAM
+    b1, b2, eps = optim.ADAM
 
     def stats(params, state, batch):
         loss = lambda p: learning.losses(p, net, scene, batch, cfg.reduction, "local",
@@ -144,7 +144,7 @@ def _stats_fn(cfg, scene, skills, etas):
         g = jax.grad(loss)(params)
         s = state["gesture"]
         t = (state["step"] + 1).astype(jnp.float32)
-        d, new = learning._adam_direction(s, g, state["step"] + 1)
+        d, new = optim.adam_direction(s, g, state["step"] + 1)
         rms = lambda a: jnp.sqrt(jnp.mean(a ** 2))
         out = {}
         for layer in params:
@@ -162,9 +162,8 @@ def _stats_fn(cfg, scene, skills, etas):
                     jnp.sqrt(jnp.mean(s["v"][layer][leaf])) + 1e-30)
         return out
 
-    step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas, train_number=False,
-                                               optimizer=cfg.optimizer,
-                                               feedback=cfg.feedback)
+    step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas, learning.Step(
+        train_number=False, optimizer=cfg.optimizer, feedback=cfg.feedback))
     return jax.jit(step), jax.jit(stats)
 
 
@@ -179,13 +178,13 @@ def trace(seeds, conv_bias_init: float | None, iterations: int | None = None) ->
     params_all = data.init_params(cfg, keys)
     train = data.training_sets(cfg, keys)
     skills = jnp.asarray([SKILLS.index(s) for s in stage.skills], jnp.int32)
-    etas = jnp.asarray(training.stage_etas(cfg, stage), jnp.float32)
+    etas = jnp.asarray(programs.stage_etas(cfg, stage), jnp.float32)
     step, stats = _stats_fn(cfg, scene, stage.skills, etas)
     result = {"seeds": list(seeds), "conv_bias_init": conv_bias_init,
               "stage": stage.name, "per_seed": []}
     for i, seed in enumerate(seeds):
         params = jax.tree.map(lambda a: a[i], params_all)
-        state = learning.init_opt_state(params, cfg.optimizer)
+        state = learning.init_opt_state(params, learning.Step(optimizer=cfg.optimizer))
         losses, rows = [], []
         for it in range(stage.iterations):
             b = it % cfg.train_batches
@@ -226,7 +225,7 @@ def around(seed: int, spike: int, before: int = 5, after: int = 4,
     params = jax.tree.map(lambda a: a[0], data.init_params(cfg, keys))
     train = data.training_sets(cfg, keys)
     skills = jnp.asarray([SKILLS.index(s) for s in stage.skills], jnp.int32)
-    etas = jnp.asarray(training.stage_etas(cfg, stage), jnp.float32)
+    etas = jnp.asarray(programs.stage_etas(cfg, stage), jnp.float32)
     step, _ = _stats_fn(cfg, scene, stage.skills, etas)
     net = cfg.network
     loss_of = jax.jit(lambda p, b: learning.losses(p, net, scene, b, cfg.reduction, "local",
@@ -234,7 +233,7 @@ def around(seed: int, spike: int, before: int = 5, after: int = 4,
     batch = lambda it: learning.Batch(layouts_mod.Layouts(
         train.columns[0, it % cfg.train_batches], train.keys[0, it % cfg.train_batches]),
         skills)
-    state = learning.init_opt_state(params, cfg.optimizer)
+    state = learning.init_opt_state(params, learning.Step(optimizer=cfg.optimizer))
     panel = list(range(spike - before, spike + after + 1))
     rows, own = [], []
     for it in range(spike + after + 1):

@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import cache, data, learning, network, studies, training
+from jcount import cache, data, learning, network, optim, programs, studies
 from jcount.config import NetworkConfig
 from jcount.evaluation import batch_correct
 from jcount.scene import layouts as layouts_mod
@@ -126,7 +126,7 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
         t = state["step"] + 1
         out = {}
         for i, name in enumerate(("number", "gesture")):
-            d, _ = learning._adam_direction(state[name], grads[name], t)
+            d, _ = optim.adam_direction(state[name], grads[name], t)
             for layer in params:
                 for leaf in params[layer]:
                     w = params[layer][leaf]
@@ -144,9 +144,8 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
         out["sub_gesture"] = sse.reshape(len(skills), -1).sum(1)
         return out
 
-    step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas,
-                                               optimizer=cfg.optimizer,
-                                               feedback=cfg.feedback)
+    step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas, learning.Step(
+        optimizer=cfg.optimizer, feedback=cfg.feedback))
     if variant == "one-state":
         def step(p, s, b):
             """One Adam state for the summed update: Adam of eta_num/eta_gest * g_num +
@@ -157,7 +156,7 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
             w = etas[0] / etas[1]
             g, = pull(learning.Losses(w, jnp.ones(())))
             t = s["step"] + 1
-            d, new = learning._adam_direction(s["gesture"], g, t)
+            d, new = optim.adam_direction(s["gesture"], g, t)
             p = jax.tree.map(lambda a, x: a - etas[1] * x, p, d)
             return p, {"number": s["number"], "gesture": new, "step": t}, ls
     return jax.jit(step), jax.jit(stats)
@@ -166,18 +165,18 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
 def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "paper",
                variant: str = "defaults", trigger_init_scale: float = 1.0) -> dict:
     if variant.startswith("epsilon-"):          # Adam's epsilon, read when traced
-        learning.ADAM = (*learning.ADAM[:2], float(variant.split("-", 1)[1]))
+        optim.ADAM = (*optim.ADAM[:2], float(variant.split("-", 1)[1]))
     cfg = _config(conv_bias_init, scale, trigger_init_scale)
     scene = render.scene_of(cfg)
     params_all, _ = cache.pretrain(cfg, seeds)
     keys = data.seed_keys(seeds)
     train = data.training_sets(cfg, keys)
     skills = jnp.asarray([SKILLS.index(s) for s in cfg.main.skills], jnp.int32)
-    etas = jnp.asarray(training.stage_etas(cfg, cfg.main), jnp.float32)
+    etas = jnp.asarray(programs.stage_etas(cfg, cfg.main), jnp.float32)
     step, stats = _step_fn(cfg, scene, cfg.main.skills, etas, variant)
     probes = [p for p in PROBES if p <= iterations]
     result = {"seeds": list(seeds), "iterations": iterations, "scale": scale,
-              "variant": variant, "adam": list(learning.ADAM),
+              "variant": variant, "adam": list(optim.ADAM),
               "conv_bias_init": conv_bias_init, "trigger_init_scale": trigger_init_scale,
               "probes": probes, "skills": list(SKILLS),
               "pointing_error_kinds": ["stopped early (base)", "a column off",
@@ -186,7 +185,7 @@ def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "pape
     for i, seed in enumerate(seeds):
         t0 = time.time()
         params = jax.tree.map(lambda a: a[i], params_all)
-        state = learning.init_opt_state(params, cfg.optimizer)
+        state = learning.init_opt_state(params, learning.Step(optimizer=cfg.optimizer))
         test_key = jax.random.fold_in(jax.random.PRNGKey(10_000 + seed), 0)
         test = layouts_mod.dataset(test_key, 10)
         test = layouts_mod.Layouts(test.columns.reshape(-1, 11), test.keys.reshape(-1, 2))

@@ -93,7 +93,7 @@ def train_adam(cfg, stage, seeds, lr: float, scene: render.Scene):
     test = data.test_sets(cfg, keys, 0)["all"]
     images = programs.render_tests()(scene, test)
     evaluate = programs.make_evaluate(cfg)
-    knobs = programs.config_knobs(cfg, n)
+    knobs = programs.net_values(cfg, n)
     on = jnp.ones((n,), bool)
     chunk = adam_chunk(cfg, stage, lr)
     gest = lambda p: np.asarray(evaluate(p, scene, test, images, on, knobs))[..., 2].mean(-1)

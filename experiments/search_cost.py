@@ -34,21 +34,18 @@ def _programs(cfg, stage, runs):
     params = data.init_params(cfg, keys)
     train = data.training_sets(cfg, keys)
     scene = render.scene_of(cfg)
-    chunk = programs.make_chunk(cfg, stage)
+    chunk = programs.make_chunk(programs.program(cfg, stage))
     opt = programs.init_opt_state(cfg, params)
-    etas = jnp.full((len(runs), 2), 1e-3, jnp.float32)
-    sched = jnp.asarray(stage.schedule, jnp.float32)
-    lengths = jnp.asarray([L for _ in range(len(runs) // len(stage.lengths or (0,)))
-                           for L in (stage.lengths or (stage.iterations,))], jnp.int32)
-    knobs = programs.config_knobs(cfg, len(runs))
+    values = programs.run_values(cfg, stage, len(runs))
+    knobs = values.network
     tests = data.test_sets(cfg, keys, len(cfg.pretraining))["all"]
     images = programs.render_tests()(scene, tests)
     evaluate = programs.make_evaluate(cfg)
     mask = jnp.ones((len(runs),), bool)
 
     def train_chunk(state, start):
-        out = chunk(state[0], state[1], scene, train, jnp.int32(start), etas,
-                    keys.schedule, sched, lengths, knobs)
+        out = chunk(state[0], state[1], values, scene, train, keys.schedule,
+                    jnp.int32(start))
         jax.block_until_ready(out)
         return out[:2]
 

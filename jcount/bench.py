@@ -27,14 +27,11 @@ def _time_chunk(cfg, stage, n_seeds: int, path: str, repeats: int,
     params = data.init_params(cfg, keys)
     train = data.training_sets(cfg, keys)
     scene = render.scene_of(cfg)
-    chunk = programs.make_chunk(cfg, stage, path, seed_batch)
+    chunk = programs.make_chunk(programs.program(cfg, stage, encoder=path, batch=seed_batch))
     opt_state = programs.init_opt_state(cfg, params)
-    etas = jnp.full((n_seeds, 2), 1e-3, jnp.float32)
-    sched = jnp.zeros((2, 3), jnp.float32)
-    lengths = jnp.full((n_seeds,), stage.iterations, jnp.int32)
-    knobs = programs.config_knobs(cfg, n_seeds)
-    call = lambda out, start: chunk(out[0], out[1], scene, train, jnp.int32(start), etas,
-                                    keys.schedule, sched, lengths, knobs)
+    values = programs.run_values(cfg, stage, n_seeds)
+    call = lambda out, start: chunk(out[0], out[1], values, scene, train, keys.schedule,
+                                    jnp.int32(start))
     t = time.perf_counter()
     out = call((params, opt_state), 0)
     jax.block_until_ready(out)
@@ -57,12 +54,12 @@ def _time_eval(cfg, n_seeds: int, repeats: int) -> float:
     scene = render.scene_of(cfg)
     evaluate = programs.make_evaluate(cfg)
     mask = jnp.ones((n_seeds,), bool)
-    knobs = programs.config_knobs(cfg, n_seeds)
+    net_values = programs.net_values(cfg, n_seeds)
     images = programs.render_tests()(scene, tests)       # once per stage in a run
-    jax.block_until_ready(evaluate(params, scene, tests, images, mask, knobs))
+    jax.block_until_ready(evaluate(params, scene, tests, images, mask, net_values))
     t = time.perf_counter()
     for _ in range(repeats):
-        out = evaluate(params, scene, tests, images, mask, knobs)
+        out = evaluate(params, scene, tests, images, mask, net_values)
     jax.block_until_ready(out)
     return (time.perf_counter() - t) / repeats
 

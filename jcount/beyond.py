@@ -64,7 +64,7 @@ def final_networks(run: analysis.Run, rerun: str, seeds=None):
     scene = render.scene_of(cfg)
     test = main_test_set(cfg, seeds)
     acc = programs.make_evaluate(cfg)(params, scene, test, programs.render_tests()(
-        scene, test), jnp.ones(len(seeds), bool), programs.config_knobs(cfg, len(seeds)))
+        scene, test), jnp.ones(len(seeds), bool), programs.net_values(cfg, len(seeds)))
     recorded = run.main["accuracy"][[run.seeds.index(s) for s in seeds], -1, 0]
     if not np.array_equal(np.asarray(acc), recorded):
         raise JcountError(

@@ -28,10 +28,20 @@ OPTIMIZERS = ("sgd", "adam")
 SCALES = ("quick", "paper")
 
 
-# The network fields read by the initialisation alone (no compiled program depends on
-# them), each with the value it had before it existed: a config at that value has the
-# digests of before.
-INIT_ONLY = {"conv_bias_init": 0.0, "trigger_init_scale": 1.0}
+# The fields added after the first digests, each with the value it had before it
+# existed (which every earlier config holds implicitly): a config's digests leave a
+# field at that value out (``Config._keyed``), so every config reads as it did before
+# the field existed, whatever the field's default is now. Per part of the config.
+BEFORE = {
+    "network": {"conv_bias_init": 0.0, "trigger_init_scale": 1.0},
+    "stage": {"lengths": (), "refine": 0, "lengths_per_program": 0, "puppet_errors": 0.0,
+              "search_curves": "all"},
+    "config": {"closed_share": 0.0, "rendering": "standard"},
+}
+# The network fields read by the initialisation alone, each at its value from before it
+# existed: no compiled program depends on them (``network.computed`` sets them so; a
+# sweep's points differing in them share one program).
+INIT_ONLY = {f: BEFORE["network"][f] for f in ("conv_bias_init", "trigger_init_scale")}
 
 
 @dataclass(frozen=True)
@@ -170,33 +180,15 @@ class Config:
         return self.pretraining + ((self.main,) if self.main is not None else ())
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        # A stage without a length search omits the field, so configs (and the digests
-        # that key cached pre-trained networks) read the same as before it existed.
-        for stage in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
-            if not stage["lengths"]:
-                del stage["lengths"]
-            for f in ("refine", "lengths_per_program", "puppet_errors"):
-                if not stage[f]:
-                    del stage[f]
-            if stage["search_curves"] == "all":
-                del stage["search_curves"]
-        if d["feedback"] != "mix":      # so digests read the same as before "mix" existed
-            del d["closed_share"]
-        if d["rendering"] == "standard":    # and as before renderings existed
-            del d["rendering"]
-        return d
+        """Every field, but those at their value from before they existed (``BEFORE``)
+        where that is still their default: a config file reads as before, and reads
+        back the same (a field whose default has moved since is always written)."""
+        return _leave_out(self, lambda f, before, default: before == default)
 
     def _keyed(self) -> dict:
-        """``to_dict`` as the digests see it: an initialisation knob at its value from
-        before it existed (``INIT_ONLY``: the conv biases' start at 0.0) is left out, so
-        the config reads as before, whatever the default is now. (Not in ``to_dict``: a
-        dict without it would read back at the default.)"""
-        d = self.to_dict()
-        for f, before in INIT_ONLY.items():
-            if d["network"][f] == before:
-                del d["network"][f]
-        return d
+        """The fields the digests see: those not at their value from before they
+        existed (``BEFORE``), so every config's digest is what it was before."""
+        return _leave_out(self, lambda f, before, default: True)
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
@@ -224,6 +216,27 @@ UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
 # Bump when a change to the code changes what a pre-trained network is (4: the per-step
 # accuracies join the metrics).
 PRETRAINING_VERSION = 4
+
+
+def _defaults(cls) -> dict:
+    return {f.name: (f.default if f.default is not dataclasses.MISSING
+                     else f.default_factory()) for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING
+            or f.default_factory is not dataclasses.MISSING}
+
+
+def _leave_out(cfg: "Config", when) -> dict:
+    """``cfg`` as a dict without each field at its ``BEFORE`` value for which
+    ``when(field, before, default)`` holds."""
+    d = dataclasses.asdict(cfg)
+    parts = [("config", d, _defaults(Config)), ("network", d["network"], _defaults(NetworkConfig))]
+    parts += [("stage", s, _defaults(StageConfig))
+              for s in list(d["pretraining"]) + ([d["main"]] if d["main"] else [])]
+    for part, fields, defaults in parts:
+        for f, before in BEFORE[part].items():
+            if fields[f] == before and when(f, before, defaults[f]):
+                del fields[f]
+    return d
 
 
 def _digest(obj) -> str:

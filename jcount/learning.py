@@ -1,5 +1,6 @@
 """Learning (paper, "Pre-training sessions"; design.md "Learning"): losses, the stage's
-trainable mask and the optimizers (SGD, Adam) written by hand.
+trainable mask and one update (grads, the optimizer's step, the mask; the optimizers are
+``jcount.optim``'s).
 
 Per sequence, the number loss is the cross-entropy summed over the 15 steps and the
 gesture loss the squared error summed over steps and the 7 joints; a batch sums (or
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jcount import encoders, network
+from jcount import encoders, network, optim
 from jcount.encoders.conv import materialize
 from jcount.config import NetworkConfig
 from jcount.scene import render
@@ -78,86 +79,45 @@ def losses(params, net: NetworkConfig, scene: render.Scene, batch: Batch,
     return Losses(reduce(ce), reduce(sse)), out
 
 
-# The optimizers (design.md "Learning"), written by hand. A state is a dict of parameter-
-# shaped trees (and Adam's step count), empty for plain SGD; each stage starts from a
-# fresh one.
-# - sgd: params -= eta_num * g_num + eta_gest * g_gest (one backward pass of the rates'
-#   weighted sum); with momentum mu, that step is the velocity v = mu * v + step.
-# - adam: one Adam per loss, Keras' defaults and form (alpha_t = eta sqrt(1 - b2^t) /
-#   (1 - b1^t), step m / (sqrt(v) + eps)): params -= eta_num * adam_num(g_num) + eta_gest *
-#   adam_gest(g_gest), so each rate scales a step of its own loss's size, whatever the
-#   other loss's gradient scale.
-ADAM = (0.9, 0.999, 1e-7)   # Keras: beta_1, beta_2, epsilon
+class Step(NamedTuple):
+    """Every static value a training step reads (a ``programs.Program`` holds one)."""
+    train_number: bool = True     # False: gesture pre-training (the number loss is off)
+    reduction: str = "sum"        # ``Config.reduction``
+    encoder: str = "local"        # ``encoders.unroll``'s path
+    feedback: str = "closed"      # ``Config.feedback``
+    optimizer: str = "sgd"        # ``Config.optimizer`` (``optim.of``)
+    momentum: float = 0.0         # ``Config.momentum``
 
 
-def init_opt_state(params, optimizer: str = "sgd", momentum: float = 0.0) -> dict:
-    """A fresh optimizer state for one run's ``params`` (``jax.vmap`` it for many)."""
-    zeros = lambda: jax.tree.map(jnp.zeros_like, params)
-    if optimizer == "adam":
-        return {"number": {"m": zeros(), "v": zeros()},
-                "gesture": {"m": zeros(), "v": zeros()},
-                "step": jnp.zeros((), jnp.int32)}
-    if momentum:
-        return {"velocity": zeros()}
-    return {}
-
-
-def _adam_direction(state: dict, g, t):
-    """One Adam moment update of ``state`` ({"m", "v"}) by gradient ``g`` at step t (1, 2,
-    ...): (the direction alpha_t / eta, the new state)."""
-    b1, b2, eps = ADAM
-    m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, state["m"], g)
-    v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, state["v"], g)
-    t = t.astype(jnp.float32)
-    scale = jnp.sqrt(1 - b2 ** t) / (1 - b1 ** t)
-    step = jax.tree.map(lambda m, v: scale * m / (jnp.sqrt(v) + eps), m, v)
-    return step, {"m": m, "v": v}
-
-
-def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
-               batch: Batch, etas: jax.Array, *, train_number: bool = True,
-               reduction: str = "sum", encoder: str = "local", grad_mask: dict | None = None,
-               optimizer: str = "sgd", momentum: float = 0.0, feedback: str = "closed",
-               closed: jax.Array | None = None, puppet_hand: jax.Array | None = None):
-    """One update. ``etas`` = (eta_num, eta_gest), traced. Returns (params, opt_state,
-    losses).
-
-    With ``train_number`` False (gesture pre-training) only the gesture loss trains, and
-    the Number output layer is not touched at all, so it stays bitwise unchanged (such a
-    stage has no number rate: config checks eta_num = 0). ``grad_mask`` ({layer: {leaf:
-    0/1}}, ``padding.width_mask``): a padded network's padding is not updated. ``closed``:
-    a mix's closed-loop sequences (``feedback = "mix"``). ``puppet_hand``: an erring
-    puppet's hands (``losses``)."""
-    loss = lambda p: losses(p, net, scene, batch, reduction, encoder, feedback, closed,
-                            puppet_hand)[0]
-    if optimizer == "adam":
-        t = opt_state["step"] + 1
-        if train_number:
-            ls, pull = jax.vjp(loss, params)
-            one = jnp.ones((), ls.number.dtype)
-            g_num, = pull(Losses(one, jnp.zeros_like(one)))
-            g_ges, = pull(Losses(jnp.zeros_like(one), one))
-            d_num, s_num = _adam_direction(opt_state["number"], g_num, t)
-        else:
+def gradients(loss, params, etas: jax.Array, per_loss: bool, train_number: bool):
+    """The gradients an optimizer takes (``optim.Optimizer.per_loss``), and the losses:
+    each loss's apart, ``(g_num, g_gest)`` (``g_num`` None where the number loss does not
+    train), from one forward pass; or the gradient of the rates' weighted sum."""
+    if per_loss:
+        if not train_number:
             def gesture(p):
                 ls = loss(p)
                 return ls.gesture, ls
             g_ges, ls = jax.grad(gesture, has_aux=True)(params)
-            s_num = opt_state["number"]
-        d_ges, s_ges = _adam_direction(opt_state["gesture"], g_ges, t)
-        step = (jax.tree.map(lambda a, b: etas[0] * a + etas[1] * b, d_num, d_ges)
-                if train_number else jax.tree.map(lambda b: etas[1] * b, d_ges))
-        new_state = {"number": s_num, "gesture": s_ges, "step": t}
-    else:
-        def objective(p):
-            ls = loss(p)
-            total = etas[1] * ls.gesture
-            return (total + etas[0] * ls.number if train_number else total), ls
-        step, ls = jax.grad(objective, has_aux=True)(params)
-        new_state = {}
-        if momentum:
-            step = jax.tree.map(lambda v, g: momentum * v + g, opt_state["velocity"], step)
-            new_state = {"velocity": step}
+            return (None, g_ges), ls
+        ls, pull = jax.vjp(loss, params)
+        one = jnp.ones((), ls.number.dtype)
+        g_num, = pull(Losses(one, jnp.zeros_like(one)))
+        g_ges, = pull(Losses(jnp.zeros_like(one), one))
+        return (g_num, g_ges), ls
+
+    def objective(p):
+        ls = loss(p)
+        total = etas[1] * ls.gesture
+        return (total + etas[0] * ls.number if train_number else total), ls
+    return jax.grad(objective, has_aux=True)(params)
+
+
+def apply(params, step, grad_mask: dict | None, train_number: bool):
+    """``params - step`` on the trainable layers: with ``train_number`` False the Number
+    output layer is not touched at all, so it stays bitwise unchanged; ``grad_mask``
+    ({layer: {leaf: 0/1}}, ``padding.width_mask``): a padded network's padding is not
+    updated."""
     new = {}
     for layer, leaves in params.items():
         if not train_number and layer in NUMBER_LAYERS:
@@ -168,11 +128,33 @@ def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
                 d = {k: v * grad_mask[layer][k] if k in grad_mask[layer] else v
                      for k, v in d.items()}
             new[layer] = jax.tree.map(lambda p, d: p - d, leaves, d)
-    return new, new_state, ls
+    return new
+
+
+def init_opt_state(params, step: Step = Step()) -> dict:
+    """A fresh optimizer state for one run's ``params`` (``jax.vmap`` it for many)."""
+    return optim.of(step.optimizer, step.momentum).init(params)
+
+
+def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
+               batch: Batch, etas: jax.Array, step: Step = Step(), *,
+               grad_mask: dict | None = None, closed: jax.Array | None = None,
+               puppet_hand: jax.Array | None = None):
+    """One update: the gradients, the optimizer's step, the stage's mask. ``etas`` =
+    (eta_num, eta_gest), traced (a stage whose number loss does not train has no number
+    rate: config checks eta_num = 0). ``grad_mask``: ``apply``'s. ``closed``: a mix's
+    closed-loop sequences (``feedback = "mix"``). ``puppet_hand``: an erring puppet's
+    hands (``losses``). Returns (params, opt_state, losses)."""
+    loss = lambda p: losses(p, net, scene, batch, step.reduction, step.encoder,
+                            step.feedback, closed, puppet_hand)[0]
+    opt = optim.of(step.optimizer, step.momentum)
+    grads, ls = gradients(loss, params, etas, opt.per_loss, step.train_number)
+    delta, opt_state = opt.update(grads, opt_state, etas)
+    return apply(params, delta, grad_mask, step.train_number), opt_state, ls
 
 
 def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,
-             **kwargs):
+             step: Step = Step(), **kwargs):
     """One plain SGD update (``train_step`` with no state): (params, losses)."""
-    new, _, ls = train_step(params, {}, net, scene, batch, etas, **kwargs)
+    new, _, ls = train_step(params, {}, net, scene, batch, etas, step, **kwargs)
     return new, ls

@@ -8,8 +8,6 @@ import contextlib
 import os
 import time
 from pathlib import Path
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,9 +17,9 @@ from jcount.checkpoints import Checkpoint, write_checkpoint
 from jcount.config import Config, StageConfig
 from jcount.data import seed_keys, test_sets, training_sets
 from jcount.devices import SEED_BATCH, place_runs
-from jcount.metrics import TEST_SETS, empty_metrics, run_lengths, select
-from jcount.programs import (Knobs, config_knobs, init_opt_state, make_chunk,
-                             make_evaluate, render_tests)
+from jcount.metrics import TEST_SETS, empty_metrics, select
+from jcount.programs import (NetValues, RunValues, init_opt_state, make_chunk,
+                             make_evaluate, program, render_tests, run_values)
 from jcount.scene import render
 from jcount.skills import COUNTING
 
@@ -106,7 +104,7 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
 
 
 def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point: int,
-                    stage: StageConfig, eval_every: int, knobs: Knobs,
+                    stage: StageConfig, eval_every: int, net_values: NetValues,
                     clock: dict | None = None) -> None:
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
@@ -129,11 +127,11 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
             with timed(clock, "evaluate", evaluate):
                 m["accuracy"][:, point, ti] = np.asarray(
                     evaluate(params, scene, tests[name], images[name], jnp.asarray(mask),
-                             knobs))
+                             net_values))
 
 
-def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scene, train,
-                 etas, schedule_keys, schedule, knobs):
+def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state,
+                 values: RunValues, scene, train, schedule_keys):
     """One chunk of the runs still training at ``start`` (``start < lengths``; a length is
     a multiple of the chunk, so a run trains all of it or none): the others are not given
     to the program and stay as they are (losses NaN, skills -1). The program held a
@@ -144,17 +142,14 @@ def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scen
     results/evidence/search-cost.json).
     Returns (params, opt_state, losses [R, n, 2], skills [R, n, n_sub]), the last two
     as numpy."""
-    lengths = np.asarray(lengths)
     active = np.flatnonzero(start < lengths)
     if len(active) == len(lengths):
-        params, opt_state, ls, skills = chunk(
-            params, opt_state, scene, train, jnp.int32(start), etas, schedule_keys,
-            schedule, jnp.asarray(lengths, jnp.int32), knobs)
+        params, opt_state, ls, skills = chunk(params, opt_state, values, scene, train,
+                                              schedule_keys, jnp.int32(start))
         return params, opt_state, np.asarray(ls), np.asarray(skills)
     take = lambda tree: place_runs(jax.tree.map(lambda a: a[active], tree))
-    p, o, ls_a, sk_a = chunk(take(params), take(opt_state), scene, take(train),
-                             jnp.int32(start), take(etas), take(schedule_keys), schedule,
-                             jnp.asarray(lengths[active], jnp.int32), take(knobs))
+    p, o, ls_a, sk_a = chunk(take(params), take(opt_state), take(values), scene,
+                             take(train), take(schedule_keys), jnp.int32(start))
     put = lambda tree, sub: place_runs(jax.tree.map(lambda a, b: a.at[active].set(b),
                                                     tree, sub))
     ls_a, sk_a = np.asarray(ls_a), np.asarray(sk_a)
@@ -164,29 +159,19 @@ def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state, scen
     return put(params, p), put(opt_state, o), ls, skills
 
 
-class RunPlan(NamedTuple):
-    """A sweep group's per-run values (leading run axis), in place of its stages' own."""
-    etas: dict[str, np.ndarray]      # stage name -> [R, 2] (eta_num, eta_gest)
-    lengths: dict[str, np.ndarray]   # stage name -> [R] iterations of each run
-    knobs: Knobs
-    traced: frozenset                # which of TRACED vary
-
-
-def stage_etas(cfg: Config, stage: StageConfig) -> tuple[float, float]:
-    """The stage's (eta_num, eta_gest), times the config's one multiplier of all rates."""
-    return stage.eta_num * cfg.rate_scale, stage.eta_gest * cfg.rate_scale
-
-
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, encoder: str = "local",
-               seed_batch: int | None = None, plan: RunPlan | None = None,
+               seed_batch: int | None = None, values: dict[str, RunValues] | None = None,
+               traced: frozenset = frozenset(),
                on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None,
                every_s: float | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` (one per run) from ``params``; checkpoint after a chunk every
     ``every_s`` seconds (default ``checkpoint_every_s()``; and at a ``stop_after``).
-    ``plan``: per-run rates, lengths and network settings (a sweep group).
+    ``values``: each stage's traced values per run (a sweep group's, its points'
+    concatenated, ``traced`` saying which network settings vary); else the config's
+    (``programs.run_values``).
     ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
     ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
     stage starts with a fresh optimizer state. ``clock``: where the time goes
@@ -196,8 +181,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     scene = render.scene_of(cfg) if scene is None else scene
     train = training_sets(cfg, keys)
     seed_batch = SEED_BATCH if seed_batch is None else seed_batch
-    traced = plan.traced if plan else frozenset()
-    knobs = plan.knobs if plan else config_knobs(cfg, n)
+    if values is None:
+        values = {s.name: run_values(cfg, s, n) for s in stages}
     evaluate = make_evaluate(cfg, seed_batch, traced)
     metrics = dict(resume.metrics) if resume else {}
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
@@ -217,16 +202,10 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             n_chunks = stage.iterations // cfg.eval_every
             tests = test_sets(cfg, keys, stage_offset + si)
             images = {}
-            chunk = make_chunk(cfg, stage, encoder, seed_batch, traced)
-            if plan:
-                etas = jnp.asarray(plan.etas[stage.name], jnp.float32)
-                lengths = np.asarray(plan.lengths[stage.name], np.int64)
-            else:
-                etas = jnp.broadcast_to(jnp.asarray(stage_etas(cfg, stage), jnp.float32),
-                                        (n, 2))
-                lengths = run_lengths(stage, n)
-            schedule = jnp.asarray(stage.schedule if stage.schedule is not None
-                                   else ((0.0, 0.0, 1.0),) * 2, jnp.float32)
+            chunk = make_chunk(program(cfg, stage, encoder=encoder, batch=seed_batch,
+                                       traced=traced))
+            stage_values = place_runs(values[stage.name])
+            lengths = np.asarray(stage_values.lengths, np.int64)
             start_chunk = first_chunk if si == first_stage else 0
             opt_state = place_runs(resume.opt_state if resume and si == first_stage
                                    and start_chunk else init_opt_state(cfg, params))
@@ -235,19 +214,19 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 m = empty_metrics(cfg, stage, n)
                 m["lengths"] = lengths
                 _evaluate_point(evaluate, params, scene, tests, images, m, 0, stage,
-                                cfg.eval_every, knobs, clock)
+                                cfg.eval_every, stage_values.network, clock)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
                 with timed(clock, "train", chunk):
                     params, opt_state, ls, skills = _train_chunk(
-                        chunk, start, lengths, params, opt_state, scene, train, etas,
-                        keys.schedule, schedule, knobs)
+                        chunk, start, lengths, params, opt_state, stage_values, scene,
+                        train, keys.schedule)
                     sl = slice(start, start + cfg.eval_every)
                     m["loss"][:, sl] = ls
                     m["skills"][:, sl] = skills
                 _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
-                                cfg.eval_every, knobs, clock)
+                                cfg.eval_every, stage_values.network, clock)
                 stopping = stop_after is not None and chunks_run + 1 >= stop_after
                 if stopping or time.perf_counter() - last_write >= every:
                     with timed(clock, "checkpoint"):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, encoders, learning, network, training
+from jcount import JcountError, encoders, learning, network, optim, programs
 from jcount.config import UNCALIBRATED, Config
 from jcount.scene import postures, render
 from jcount.skills import SKILLS
@@ -185,13 +185,13 @@ def test_adam_steps_by_hand(scene):
     batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
     rates = {"number": 0.01, "gesture": 0.003}
     etas = jnp.asarray([rates["number"], rates["gesture"]], jnp.float32)
-    step = jax.jit(lambda p, s, b: learning.train_step(p, s, SMALL, scene, b, etas,
-                                                       optimizer="adam", feedback="teacher"))
+    step = jax.jit(lambda p, s, b: learning.train_step(
+        p, s, SMALL, scene, b, etas, learning.Step(optimizer="adam", feedback="teacher")))
     f32 = lambda c: float(np.float32(c))
-    b1, b2, eps = (f32(c) for c in learning.ADAM)
-    c1_, c2_ = f32(1 - learning.ADAM[0]), f32(1 - learning.ADAM[1])
+    b1, b2, eps = (f32(c) for c in optim.ADAM)
+    c1_, c2_ = f32(1 - optim.ADAM[0]), f32(1 - optim.ADAM[1])
     f64 = lambda tree: [np.asarray(a, np.float64) for a in jax.tree.leaves(tree)]
-    state = learning.init_opt_state(params, "adam")
+    state = learning.init_opt_state(params, learning.Step(optimizer="adam"))
     p = params
     for t, batch in enumerate(batches, start=1):
         new, new_state, _ = step(p, state, batch)
@@ -222,10 +222,10 @@ def test_adam_steps_by_hand(scene):
 
 def test_adam_in_gesture_pretraining_leaves_the_number_layer(scene):
     params = network.init_params(jax.random.key(1), SMALL)
-    state = learning.init_opt_state(params, "adam")
+    state = learning.init_opt_state(params, learning.Step(optimizer="adam"))
     new, state, _ = learning.train_step(params, state, SMALL, scene, _batch(skills=(0, 1)),
-                                        jnp.asarray([0.0, 0.004]), train_number=False,
-                                        optimizer="adam")
+                                        jnp.asarray([0.0, 0.004]),
+                                        learning.Step(train_number=False, optimizer="adam"))
     assert np.asarray(new["number"]["w"]).tobytes() == \
         np.asarray(params["number"]["w"]).tobytes()
     assert not np.array_equal(new["hidden3"]["w"], params["hidden3"]["w"])
@@ -239,11 +239,11 @@ def test_sgd_momentum_is_the_velocity_of_the_two_rate_step(scene):
     batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
     plain = lambda p, b: jax.tree.map(lambda a, c: a - c, p,
                                       learning.sgd_step(p, SMALL, scene, b, etas)[0])
-    state = learning.init_opt_state(params, "sgd", 0.9)
+    state = learning.init_opt_state(params, learning.Step(momentum=0.9))
     p1, state, _ = learning.train_step(params, state, SMALL, scene, batches[0], etas,
-                                       momentum=0.9)
+                                       learning.Step(momentum=0.9))
     p2, state, _ = learning.train_step(p1, state, SMALL, scene, batches[1], etas,
-                                       momentum=0.9)
+                                       learning.Step(momentum=0.9))
     v1 = plain(params, batches[0])
     v2 = jax.tree.map(lambda a, b: 0.9 * a + b, v1, plain(p1, batches[1]))
     for got, want in ((p1, jax.tree.map(lambda a, v: a - v, params, v1)),
@@ -289,6 +289,6 @@ def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
     assert "closed_share" not in cfg.to_dict()
     from jcount import studies
     pre = studies.pretraining_config("quick", **UNCALIBRATED)
-    assert training.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
+    assert programs.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
     doubled = dataclasses.replace(pre, rate_scale=2.0)
-    assert training.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)
+    assert programs.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)

@@ -166,7 +166,7 @@ def test_test_sets_rendered_once_equal_rendered_each_time():
         test = jax.tree.map(lambda a, r=r: a[r], tests)
         np.testing.assert_array_equal(images[r], jax.jit(evaluation.render_test)(scene, test))
     got = programs.make_evaluate(cfg)(params, scene, tests, images, jnp.ones(3, bool),
-                                 programs.config_knobs(cfg, 3))
+                                 programs.net_values(cfg, 3))
     p = jax.tree.map(lambda a: a[1], params)
     want = jax.jit(lambda p, t: evaluation.evaluate(p, cfg.network, scene, t))(
         p, jax.tree.map(lambda a: a[1], tests))

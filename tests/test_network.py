@@ -217,7 +217,7 @@ def test_gesture_pretraining_mask_leaves_number_layer_bitwise(scene):
     batch = _batch(skills=(0, 1))
     etas = jnp.asarray([0.3, 0.004], jnp.float32)  # even a nonzero eta_num must not leak
     step = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas,
-                                               train_number=False)[0])
+                                               learning.Step(train_number=False))[0])
     new = step(params)
     for name in ("w", "b"):
         assert np.asarray(new["number"][name]).tobytes() == \

@@ -250,10 +250,10 @@ def test_a_padded_group_starts_from_each_points_own_network(tmp_path):
     s = sweep.load_sweep(_write(tmp_path, text))
     (g,) = s.groups
     assert g.traced == {"widths", "activations"} and g.config.network.hidden3 == 9
-    plan = sweep_runner._plan(s, g)                   # runs point-major: (point, seed)
-    assert plan.knobs.widths[:, 0].tolist() == [6, 6, 6, 6, 9, 9, 9, 9]
-    assert plan.knobs.acts[:, 2].tolist() == [2, 2, 1, 1, 2, 2, 1, 1]   # sigmoid, tanh
-    params = sweep_runner._init(s, g)
+    values = sweep_runner.group_values(s, g)["gesture_pretraining"]    # point-major
+    assert values.network.widths[:, 0].tolist() == [6, 6, 6, 6, 9, 9, 9, 9]
+    assert values.network.acts[:, 2].tolist() == [2, 2, 1, 1, 2, 2, 1, 1]  # sigmoid, tanh
+    params = sweep_runner.group_params(s, g)
     narrow = data.init_params(s.configs[0], data.seed_keys([0, 4]))
     got = jax.tree.map(lambda a: a[:2], params)
     unpadded = jax.vmap(lambda q: padding.unpad_params(q, s.configs[0].network))(got)

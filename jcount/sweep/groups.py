@@ -10,10 +10,10 @@ from typing import NamedTuple
 
 from jcount import cost
 from jcount.config import INIT_ONLY, Config
+from jcount.programs import ACTIVATION_FIELDS, VALUE_FIELDS, WIDTH_FIELDS
 
-# the stage fields and network fields a program traces (they never split a group)
-_TRACED_STAGE = ("eta_num", "eta_gest", "iterations")
-_ACT_FIELDS = ("conv_activation", "hidden3_activation", "hidden4_activation")
+# a config's labels: read by no program
+LABELS = ("study", "scale")
 
 
 class Group(NamedTuple):
@@ -32,23 +32,17 @@ def run_config(cfg: Config, n_stages: int) -> Config:
 
 
 def _shape_key(cfg: Config, widths: bool) -> str:
-    """What decides a program's shapes, with the traced values (rates, activations,
-    lengths) left out; ``widths``: Hidden 3 / Hidden 4 widths are shapes too."""
+    """What decides a program's shapes and everything it computes but each run's values
+    (``programs.VALUE_FIELDS``), what only the initialisation reads and the labels;
+    ``widths``: Hidden 3 / Hidden 4 widths are shapes too."""
     d = cfg.to_dict()
-    for f in _ACT_FIELDS:
-        d["network"].pop(f)
-    for f in INIT_ONLY:                         # read by the initialisation alone
+    for f in VALUE_FIELDS["network"] + tuple(INIT_ONLY) + (() if widths else WIDTH_FIELDS):
         d["network"].pop(f, None)
-    if not widths:
-        d["network"].pop("hidden3")
-        d["network"].pop("hidden4")
     for s in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
-        for f in _TRACED_STAGE:
+        for f in VALUE_FIELDS["stage"]:
             s.pop(f)
-    d.pop("study")
-    d.pop("scale")
-    d.pop("rate_scale")         # traced: it multiplies the rates
-    d.pop("closed_share", None)  # traced: a mix's share (Knobs)
+    for f in VALUE_FIELDS["config"] + LABELS:
+        d.pop(f, None)
     return json.dumps(d, sort_keys=True, default=list)
 
 
@@ -59,9 +53,9 @@ def _group_config(cfgs: list[Config]) -> tuple[Config, frozenset]:
                               hidden3=max(c.network.hidden3 for c in cfgs),
                               hidden4=max(c.network.hidden4 for c in cfgs))
     traced = set()
-    if len({tuple(getattr(c.network, f) for f in _ACT_FIELDS) for c in cfgs}) > 1:
+    if len({tuple(getattr(c.network, f) for f in ACTIVATION_FIELDS) for c in cfgs}) > 1:
         traced.add("activations")
-    if len({(c.network.hidden3, c.network.hidden4) for c in cfgs}) > 1:
+    if len({tuple(getattr(c.network, f) for f in WIDTH_FIELDS) for c in cfgs}) > 1:
         traced.add("widths")
     stages = []
     for i, s in enumerate(first.stages):

@@ -15,34 +15,26 @@ import numpy as np
 
 from jcount import JcountError, cache, checkpoints, data, padding, programs, training
 from jcount import config as config_mod
-from jcount.config import ACTIVATIONS
 from jcount.io import atomic_path, code_commit, exclusive, json_safe, load_npz, save_npz
 from jcount.sweep.figures import figures as draw_figures
-from jcount.sweep.groups import _ACT_FIELDS, Group, _group_config, run_config
+from jcount.sweep.groups import Group, _group_config, run_config
 from jcount.sweep.memory import check_memory
 from jcount.sweep.results import (best_point, importance, point_scores, point_table)
 from jcount.sweep.spec import SCORES, Sweep, load_sweep
 
 SWEEP_FORMAT = 1
 
-def _plan(sweep: Sweep, g: Group) -> training.RunPlan:
-    """Per-run values of a group's program; runs are point-major (each point's seeds)."""
+def group_values(sweep: Sweep, g: Group) -> dict[str, programs.RunValues]:
+    """Each stage's traced values of a group's runs: each point's own
+    (``programs.run_values`` of its config), point-major (each point's seeds)."""
     n = len(sweep.seeds)
-    cfgs = [sweep.configs[i] for i in g.points]
-    rep = lambda rows: np.repeat(np.asarray(rows), n, axis=0)
-    etas, lengths = {}, {}
-    for si, stage in enumerate(g.config.stages):
-        etas[stage.name] = rep([training.stage_etas(c, c.stages[si]) for c in cfgs])
-        lengths[stage.name] = rep([c.stages[si].iterations for c in cfgs])
-    acts = rep([[ACTIVATIONS.index(getattr(c.network, f)) for f in _ACT_FIELDS]
-                for c in cfgs])
-    widths = rep([[c.network.hidden3, c.network.hidden4] for c in cfgs])
-    knobs = programs.Knobs(jnp.asarray(acts, jnp.int32), jnp.asarray(widths, jnp.int32),
-                           jnp.asarray(rep([c.closed_share for c in cfgs]), jnp.float32))
-    return training.RunPlan(etas, lengths, knobs, g.traced)
+    cfgs = [run_config(sweep.configs[i], len(g.config.stages)) for i in g.points]
+    return {stage.name: programs.concat_values(
+                [programs.run_values(c, c.stages[si], n) for c in cfgs])
+            for si, stage in enumerate(g.config.stages)}
 
 
-def _init(sweep: Sweep, g: Group):
+def group_params(sweep: Sweep, g: Group):
     """Each run's initial network: its point's own (narrow) initialisation from its seed,
     placed into the group's padded arrays."""
     keys = data.seed_keys(sweep.seeds)
@@ -70,7 +62,7 @@ def run_group(sweep: Sweep, g: Group, ckpt_path: Path, digest: str, *,
               on_chunk=None, stop_after: int | None = None):
     """Train a group's runs through the sweep's stages; returns its metrics."""
     runs = [s for _ in g.points for s in sweep.seeds]
-    plan = _plan(sweep, g)
+    values = group_values(sweep, g)
     stages, offset = g.config.stages, 0
     if shares_pretraining(sweep, g):
         k = len(g.points)
@@ -82,12 +74,13 @@ def run_group(sweep: Sweep, g: Group, ckpt_path: Path, digest: str, *,
                       for key, v in m.items()} for name, m in pre.items()}
         stages, offset = (g.config.main,), len(g.config.pretraining)
     else:
-        params, pre = _init(sweep, g), {}
+        params, pre = group_params(sweep, g), {}
     resume = (checkpoints.read_checkpoint(ckpt_path, digest, runs, g.config, stages)
               if ckpt_path.exists() else None)
     _, metrics = training.run_stages(g.config, stages, offset, runs, params,
                                      ckpt_path=ckpt_path, digest=digest, resume=resume,
-                                     progress=False, plan=plan, on_chunk=on_chunk,
+                                     progress=False, values=values, traced=g.traced,
+                                     on_chunk=on_chunk,
                                      stop_after=stop_after)
     return {**pre, **metrics}
 
@@ -229,7 +222,7 @@ def sweep_programs(sweep: Sweep) -> list:
         else:
             chunks = [(s, g.traced) for s in g.config.stages]
         for stage, traced in chunks:
-            f = programs.make_chunk(g.config, stage, "local", None, traced)
+            f = programs.make_chunk(programs.program(g.config, stage, traced=traced))
             seen[id(f)] = f
         f = programs.make_evaluate(g.config, None, g.traced)
         seen[id(f)] = f

@@ -13,8 +13,9 @@ from jcount import JcountError, studies
 from jcount import config as config_mod
 from jcount.config import Config, NetworkConfig, StageConfig
 from jcount.io import read_toml
+from jcount.programs import VALUE_FIELDS
 from jcount.skills import COUNTING
-from jcount.sweep.groups import _ACT_FIELDS, _TRACED_STAGE, Group, make_groups
+from jcount.sweep.groups import Group, make_groups
 from jcount.sweep.memory import available_bytes, estimated_bytes
 
 
@@ -174,8 +175,7 @@ def _check_grid_size(where: str, base: Config, axes: dict, fields: dict, n_seeds
         shape = " x ".join(str(len(v)) for v in axes.values())
         _fail(where, f"the grid has {n_points:,} points ({shape}), more than "
                      f"{MAX_POINTS:,}: use fewer axes or values")
-    traced = _TRACED_STAGE + _ACT_FIELDS + ("rate_scale", "closed_share",
-                                             *config_mod.INIT_ONLY)
+    traced = sum(VALUE_FIELDS.values(), ()) + tuple(config_mod.INIT_ONLY)
     shared = math.prod(len(v) for name, v in axes.items() if fields[name][2] in traced)
     limit = available_bytes() if memory_limit is None else memory_limit
     need = estimated_bytes(base, shared * n_seeds)
