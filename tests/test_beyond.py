@@ -12,10 +12,12 @@ import pytest
 from jcount import (JcountError, anatomy, analysis, beyond, beyond_report, cache, cli,
                     learning, network, puppet, run)
 from jcount.config import NetworkConfig
-from jcount.network import Sequences
 from jcount.scene import layouts, render
 from jcount.skills import skill_id, targets
 from jcount.trace import trace
+
+# the slow tier (an integration module): `pytest -m "not slow"` leaves it out
+pytestmark = pytest.mark.slow
 
 B = 11                                              # base: no hand
 # balls in columns 1, 3, 4 and 8 (rows 2, 0, 4, 1): c_1..c_4 = 1, 3, 4, 8

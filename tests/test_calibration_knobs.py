@@ -13,8 +13,7 @@ from jcount.config import UNCALIBRATED, Config
 from jcount.scene import postures, render
 from jcount.skills import SKILLS
 
-# the network tests' tiny network, scene fixture, batch and lively parameters
-from test_network import SMALL, _batch, _lively, scene  # noqa: E402, F401
+from helpers import SMALL, batch as _batch, lively as _lively
 
 
 def test_teacher_forcing_shows_the_last_targets_hand(scene):
@@ -155,6 +154,7 @@ def test_range_targets_span_each_joint():
         postures.gesture_targets("unit")
 
 
+@pytest.mark.slow
 def test_adam_steps_by_hand(scene):
     """Two Keras Adam steps per loss: m, v, and alpha_t = eta sqrt(1 - b2^t) / (1 - b1^t),
     step m / (sqrt(v) + eps), the number and gesture losses with states of their own.
@@ -220,6 +220,7 @@ def test_adam_steps_by_hand(scene):
         p, state = new, new_state
 
 
+@pytest.mark.slow
 def test_adam_in_gesture_pretraining_leaves_the_number_layer(scene):
     params = network.init_params(jax.random.key(1), SMALL)
     state = learning.init_opt_state(params, learning.Step(optimizer="adam"))

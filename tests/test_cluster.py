@@ -12,8 +12,10 @@ import pytest
 from jcount import JcountError, cli, run, sweep
 from jcount.cluster import Cluster, shards_of
 
-from test_run import tiny  # noqa: E402
-from test_sweep import _write  # noqa: E402
+from helpers import tiny, write as _write
+
+# the slow tier (an integration module): `pytest -m "not slow"` leaves it out
+pytestmark = pytest.mark.slow
 
 # Two groups (filter counts) of gesture pre-training only, long enough (20 chunks) for a
 # worker to be killed mid-task; its widths are no other test's, so the jit caches that

@@ -8,31 +8,10 @@ import pytest
 from jcount import encoders, evaluation, learning, network
 from jcount.config import NetworkConfig
 from jcount.encoders import local
-from jcount.scene import layouts, render
+from jcount.scene import render
 from jcount.skills import N_STEPS, nearest_posture, targets
 
-SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return render.make_scene()
-
-
-def _batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
-    data = layouts.dataset(jax.random.key(key), 1)
-    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
-                          jnp.asarray(skills, jnp.int32))
-
-
-def _lively(params, recurrent=10.0, gesture=30.0):
-    """Make the gesture output vary from step to step (the closed loop then draws many
-    different hands), as a partly trained network's does."""
-    p = dict(params)
-    p["hidden4"] = dict(params["hidden4"], w=params["hidden4"]["w"] * recurrent,
-                        u=params["hidden4"]["u"] * recurrent)
-    p["gesture"] = dict(params["gesture"], w=params["gesture"]["w"] * gesture)
-    return p
+from helpers import SMALL, batch as _batch, lively as _lively
 
 
 def test_shapes_and_glorot_init():
@@ -161,6 +140,7 @@ def test_local_plan_covers_every_overlay():
         assert r1 == 19 and r0 >= 12 and c1 - c0 <= 13
 
 
+@pytest.mark.slow
 def test_local_path_with_line_and_hand_overlapping(scene):
     """A kernel wide enough that the line's and a hand's boxes overlap: the joint
     correction keeps the local path exact."""
@@ -169,12 +149,14 @@ def test_local_path_with_line_and_hand_overlapping(scene):
     assert joint, "this config must exercise the joint correction"
     params = network.init_params(jax.random.key(1), net)
     balls = learning.ball_images(scene, _batch().layouts)
-    fast = local.encode_variants(params, net, scene, balls, "local", pairs=True)
-    full = local.encode_variants(params, net, scene, balls, "variants", pairs=True)
+    encode = jax.jit(local.encode_variants, static_argnums=(1, 4), static_argnames="pairs")
+    fast = encode(params, net, scene, balls, "local", pairs=True)
+    full = encode(params, net, scene, balls, "variants", pairs=True)
     for a, b in zip(fast, full):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences(scene):
     """Backpropagation through time (float64, tiny net) against central differences."""
     with jax.enable_x64(True):
@@ -186,11 +168,12 @@ def test_gradients_match_finite_differences(scene):
         sc = render.Scene(*(jnp.asarray(a, jnp.float64) for a in scene))
         batch = _batch(key=4, skills=(1, 3, 5))
 
+        @jax.jit
         def loss(p):
             ls, _ = learning.losses(p, SMALL, sc, batch, "sum")
             return ls.number + ls.gesture
 
-        grad = jax.grad(loss)(params)
+        grad = jax.jit(jax.grad(loss))(params)
         leaves, tree = jax.tree.flatten(params)
         keys = jax.random.split(jax.random.key(2), len(leaves))
         direction = jax.tree.unflatten(tree, [jax.random.normal(k, a.shape, jnp.float64)
@@ -212,6 +195,7 @@ def test_gradients_match_finite_differences(scene):
             np.testing.assert_allclose(ana, num, rtol=1e-5, err_msg=layer)
 
 
+@pytest.mark.slow
 def test_gesture_pretraining_mask_leaves_number_layer_bitwise(scene):
     params = _lively(network.init_params(jax.random.key(8), SMALL))
     batch = _batch(skills=(0, 1))
@@ -228,6 +212,7 @@ def test_gesture_pretraining_mask_leaves_number_layer_bitwise(scene):
     assert not np.array_equal(full(params)["number"]["w"], params["number"]["w"])
 
 
+@pytest.mark.slow
 def test_sgd_step_is_the_two_rate_update(scene):
     """params - eta_num grad(L_num) - eta_gest grad(L_gest), the two gradients taken
     separately."""

@@ -13,7 +13,10 @@ import pytest
 from jcount import JcountError, cli, paper, run
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_run import tiny  # noqa: E402
+from helpers import tiny
+
+# the slow tier (an integration module): `pytest -m "not slow"` leaves it out
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 

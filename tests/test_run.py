@@ -12,21 +12,11 @@ import pytest
 
 from jcount import JcountError, checkpoints, data, programs, run, studies, training
 from jcount import cache as cache_mod
-from jcount.config import NetworkConfig
 
+from helpers import tiny
 
-def tiny(study=3, lengths=(2, 4), main=4, **net):
-    """Study ``study``'s protocol with a tiny network and 4-iteration stages; Study 3 as a
-    length search over ``lengths`` (the longest: ``main``)."""
-    cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
-                               network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
-    shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
-    stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0,
-                                lengths_per_program=0, search_curves="all")
-    if stage.schedule is not None:
-        stage = dataclasses.replace(stage, lengths=lengths)
-    return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
-                               main=stage)
+# the slow tier (an integration module): `pytest -m "not slow"` leaves it out
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

@@ -100,11 +100,6 @@ def test_hand_images_lowest_bright_pixels_under_their_column():
         assert np.argmin(np.abs(camera.COLUMN_U - u_top)) == c
 
 
-@pytest.fixture(scope="module")
-def scene():
-    return render.make_scene()
-
-
 def test_trigger_line(scene):
     line = np.asarray(scene.line)
     assert line.sum() == render.TRIGGER_COLUMNS[1] - render.TRIGGER_COLUMNS[0]

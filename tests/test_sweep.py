@@ -17,6 +17,8 @@ from jcount.config import NetworkConfig
 from jcount.scene import layouts, render
 from jcount.sweep import runner as sweep_runner
 
+from helpers import write as _write
+
 BASE = """
 base = 2
 scale = "quick"
@@ -46,12 +48,6 @@ network.filters = 2
 [axes]
 main.eta_num = [0.001, 0.004]
 """
-
-
-def _write(tmp_path, text, name="grid.toml"):
-    path = tmp_path / name
-    path.write_text(text)
-    return path
 
 
 class _Compiles(logging.Handler):
@@ -91,6 +87,7 @@ def swept(cache, tmp_path_factory):
     return path, out, summary, counter.names
 
 
+@pytest.mark.slow
 def test_grid_and_groups(swept):
     path, _, _, _ = swept
     s = sweep.load_sweep(path)
@@ -103,6 +100,7 @@ def test_grid_and_groups(swept):
     assert not any(sweep.shares_pretraining(s, g) for g in s.groups)
 
 
+@pytest.mark.slow
 def test_one_compile_per_shape(swept):
     # (the tiny network's sizes are used by no other test, so no program is in the jit
     # caches before this sweep)
@@ -114,6 +112,7 @@ def test_one_compile_per_shape(swept):
     assert summary["groups"] == 2 and summary["programs"] == 8
 
 
+@pytest.mark.slow
 def test_point_in_sweep_equals_study_alone(swept, tmp_path):
     path, out, _, _ = swept
     s = sweep.load_sweep(path)
@@ -134,6 +133,7 @@ def test_point_in_sweep_equals_study_alone(swept, tmp_path):
     assert table[point]["per_seed"] == [pytest.approx(counting, abs=1e-4)]
 
 
+@pytest.mark.slow
 def test_points_sharing_their_pretraining_equal_their_studies(swept, tmp_path):
     path = _write(tmp_path, SHARED)
     s = sweep.load_sweep(path)
@@ -153,6 +153,7 @@ def test_points_sharing_their_pretraining_equal_their_studies(swept, tmp_path):
                                               z["main/loss"][seed])
 
 
+@pytest.mark.slow
 def test_training_lengths_on_an_axis_share_a_program(swept, tmp_path):
     """Points of different lengths run in one program, each frozen past its own length:
     the short one is the first iterations of the long one, scored at its own end."""
@@ -181,6 +182,7 @@ def test_training_lengths_on_an_axis_share_a_program(swept, tmp_path):
     assert table[0]["mean"] == pytest.approx(pointing(acc[0, 1]), abs=1e-4)
 
 
+@pytest.mark.slow
 def test_outputs(swept):
     path, out, summary, _ = swept
     table = json.loads((out / "points.json").read_text())
@@ -200,6 +202,7 @@ def test_outputs(swept):
     assert all((out / "figures" / f).stat().st_size > 0 for f in figs)
 
 
+@pytest.mark.slow
 def test_resume_and_out_errors(swept, tmp_path):
     path, out, _, _ = swept
     with pytest.raises(JcountError, match="already holds a sweep"):
@@ -211,6 +214,7 @@ def test_resume_and_out_errors(swept, tmp_path):
         sweep.run_sweep(path, tmp_path / "empty", resume=True, progress=False)
 
 
+@pytest.mark.slow
 def test_padded_traced_network_equals_the_narrow_static_one():
     """One SGD step of a network padded from (6, 5) to (9, 8) units with its activations
     as traced indices equals the narrow network's with them static."""
@@ -316,6 +320,6 @@ def test_conv_bias_inits_share_a_program_and_keep_their_own_start():
     for g in s.groups:
         assert len({s.configs[i].rendering for i in g.points}) == 1
     g = s.groups[0]
-    biases = np.asarray(runner._init(s, g)["conv"]["b"])
+    biases = np.asarray(runner.group_params(s, g)["conv"]["b"])
     want = [s.configs[i].network.conv_bias_init for i in g.points]
     np.testing.assert_array_equal(biases, np.repeat(np.float32(want), 7).reshape(4, 7))

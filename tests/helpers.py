@@ -1,0 +1,52 @@
+"""What the test modules share besides fixtures (those are in conftest.py): the tiny
+network and its batches, a tiny study, a file written for a test. No test module imports
+another; each imports from here."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+
+from jcount import learning, studies
+from jcount.config import NetworkConfig
+from jcount.scene import layouts
+
+# the network tests' tiny network
+SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
+
+
+def batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
+    """A training batch of the 10 layouts drawn from ``key``, one sub-batch per skill."""
+    data = layouts.dataset(jax.random.key(key), 1)
+    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
+                          jnp.asarray(skills, jnp.int32))
+
+
+def lively(params, recurrent=10.0, gesture=30.0):
+    """Make the gesture output vary from step to step (the closed loop then draws many
+    different hands), as a partly trained network's does."""
+    p = dict(params)
+    p["hidden4"] = dict(params["hidden4"], w=params["hidden4"]["w"] * recurrent,
+                        u=params["hidden4"]["u"] * recurrent)
+    p["gesture"] = dict(params["gesture"], w=params["gesture"]["w"] * gesture)
+    return p
+
+
+def tiny(study=3, lengths=(2, 4), main=4, **net):
+    """Study ``study``'s protocol with a tiny network and 4-iteration stages; Study 3 as a
+    length search over ``lengths`` (the longest: ``main``)."""
+    cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
+                               network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
+    shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
+    stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0,
+                                lengths_per_program=0, search_curves="all")
+    if stage.schedule is not None:
+        stage = dataclasses.replace(stage, lengths=lengths)
+    return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
+                               main=stage)
+
+
+def write(tmp_path, text, name="grid.toml"):
+    """``text`` as the file ``name`` in ``tmp_path``; its path."""
+    path = tmp_path / name
+    path.write_text(text)
+    return path
