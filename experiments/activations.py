@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import data, studies, training
-from jcount.metrics import select
+from jcount import studies
 from jcount.config import UNCALIBRATED
+from jcount.engine import data, training
+from jcount.runfolder.metrics import select
 
 from _common import write_result
 

@@ -20,9 +20,12 @@ import jax
 import numpy as np
 
 import jcount
-from jcount import JcountError, analysis, beyond, cache, run
-from jcount.checkpoints import flatten_params
+from jcount import JcountError, beyond
+from jcount.engine import cache
+from jcount.engine.checkpoints import flatten_params
+from jcount.findings import analysis
 from jcount.io import save_npz
+from jcount.studies import run
 
 
 def keep(run_dir: str, seeds: list[int]) -> list[Path]:

@@ -30,10 +30,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import data, learning, optim, programs, studies
+from jcount import studies
+from jcount.engine import data, learning, optim, programs
+from jcount.model.skills import SKILLS
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
-from jcount.skills import SKILLS
 
 from _common import write_result
 

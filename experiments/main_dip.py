@@ -34,12 +34,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import cache, data, learning, network, optim, programs, studies
+from jcount import studies
 from jcount.config import NetworkConfig
-from jcount.evaluation import batch_correct
+from jcount.engine import cache, data, learning, optim, programs
+from jcount.engine.evaluation import batch_correct
+from jcount.model import network
+from jcount.model.skills import SKILLS, nearest_posture
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
-from jcount.skills import SKILLS, nearest_posture
 
 from _common import write_result
 

@@ -32,8 +32,9 @@ from pathlib import Path
 import numpy as np
 
 import jcount
-from jcount import cache, studies, training
-from jcount.metrics import select
+from jcount import studies
+from jcount.engine import cache, training
+from jcount.runfolder.metrics import select
 
 from _common import write_result
 

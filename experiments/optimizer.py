@@ -28,11 +28,12 @@ import numpy as np
 import tqdm
 
 import jcount
-from jcount import data, devices, learning, programs, studies
+from jcount import studies
 from jcount.config import UNCALIBRATED
+from jcount.engine import data, devices, learning, programs
+from jcount.model.skills import skill_id
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
-from jcount.skills import skill_id
 
 from _common import write_result
 from targets import gesture_summary, run_sgd, scalings, scene_with

@@ -19,12 +19,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import data, learning, studies, training
-from jcount.metrics import select
+from jcount import studies
 from jcount.config import UNCALIBRATED
+from jcount.engine import data, learning, training
+from jcount.model.skills import SKILLS, nearest_posture
+from jcount.runfolder.metrics import select
 from jcount.scene import render
 from jcount.scene.postures import BASE
-from jcount.skills import SKILLS, nearest_posture
 
 from _common import write_result
 

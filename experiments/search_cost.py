@@ -22,8 +22,9 @@ import jax
 import jax.numpy as jnp
 
 import jcount
-from jcount import data, programs, studies
-from jcount.checkpoints import Checkpoint, write_checkpoint
+from jcount import studies
+from jcount.engine import data, programs
+from jcount.engine.checkpoints import Checkpoint, write_checkpoint
 from jcount.scene import render
 
 from _common import write_result

@@ -26,11 +26,12 @@ import jax.numpy as jnp
 import numpy as np
 
 import jcount
-from jcount import data, studies, training
-from jcount.metrics import select
+from jcount import studies
 from jcount.config import UNCALIBRATED
+from jcount.engine import data, training
+from jcount.model.skills import SKILLS
+from jcount.runfolder.metrics import select
 from jcount.scene import kinematics, postures, render
-from jcount.skills import SKILLS
 
 from _common import write_result
 

@@ -45,20 +45,14 @@ def _study(text: str):
     return int(text)
 
 
-def default_out(study, scale: str) -> str:
-    """results/study<N> at the paper's scale, results/study<N>-quick at the quick one (a
-    study file: its name instead of study<N>)."""
-    from pathlib import Path
-    name = Path(study).stem if isinstance(study, str) else f"study{study}"
-    return f"results/{name}" + ("" if scale == "paper" else f"-{scale}")
-
-
 def _seeds(args: argparse.Namespace) -> list[int]:
     return list(range(args.first_seed, args.first_seed + args.seeds))
 
 
 def _cmd_pretrain(args: argparse.Namespace) -> None:
-    from jcount import cache, io, run, studies
+    from jcount import io, studies
+    from jcount.engine import cache
+    from jcount.studies import run
     cfg = studies.pretraining_config(args.scale)
     out = args.out or f"results/pretrain-{args.scale}"
     io.writable_dir(out, "--out")
@@ -78,9 +72,10 @@ def _cmd_pretrain(args: argparse.Namespace) -> None:
 def _cmd_study(args: argparse.Namespace) -> None:
     import json
 
-    from jcount import io, run, studies
+    from jcount import io, studies
+    from jcount.studies import run
     cfg = studies.study_config(args.study, args.scale)
-    out = args.out or default_out(args.study, args.scale)
+    out = args.out or studies.default_out(args.study, args.scale)
     io.writable_dir(out, "--out")
     changes = studies.scale_changes(args.study, args.scale)
     if changes:
@@ -94,13 +89,14 @@ def _cmd_study(args: argparse.Namespace) -> None:
     print(json.dumps(keep))
     print(f"wrote {out}/config.toml, metrics.npz, summary.json")
     if not args.no_report:
-        from jcount import report
+        from jcount.findings import report
         report.write_report(out)
         print(f"wrote {out}/report.md and {out}/figures/")
 
 
 def _cmd_paper(args: argparse.Namespace) -> None:
-    from jcount import io, paper
+    from jcount import io
+    from jcount.studies import paper
     out = args.out or ("results/paper" + ("" if args.scale == "paper" else f"-{args.scale}"))
     io.writable_dir(out, "--out")
     path = paper.run_paper(_seeds(args), out, args.scale, progress=not args.quiet)
@@ -110,14 +106,16 @@ def _cmd_paper(args: argparse.Namespace) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> None:
-    from jcount import io, report
+    from jcount import io
+    from jcount.findings import report
     io.writable_dir(args.run_dir, "run folder")
     path = report.write_report(args.run_dir)
     print(f"wrote {path} and {path.parent / 'figures'}/")
 
 
 def _cmd_beyond(args: argparse.Namespace) -> None:
-    from jcount import beyond_report, io
+    from jcount import io
+    from jcount.beyond import beyond_report
     io.writable_dir(args.out or beyond_report.default_out(args.run_dir), "--out")
     path = beyond_report.write_beyond(args.run_dir, args.out, progress=not args.quiet,
                                       beside_dir=args.beside)
@@ -127,7 +125,8 @@ def _cmd_beyond(args: argparse.Namespace) -> None:
 def _cmd_show(args: argparse.Namespace) -> None:
     from pathlib import Path
 
-    from jcount import io, show
+    from jcount import io
+    from jcount.beyond import show
     out = args.out or (Path("results") / "show" / Path(args.run_dir).resolve().name /
                        f"{args.skill}-seed{args.seed if args.seed is not None else 'first'}"
                        f"-{'layout' if args.layout else f'n{args.numerosity or 5}'}")
@@ -138,7 +137,8 @@ def _cmd_show(args: argparse.Namespace) -> None:
 
 
 def _cmd_robustness(args: argparse.Namespace) -> None:
-    from jcount import io, robustness
+    from jcount import io
+    from jcount.beyond import robustness
     io.writable_dir(args.out, "--out")
     path = robustness.write_robustness(args.run_dirs, args.out)
     print(f"wrote {path} and {path.parent / 'robustness.json'}")

@@ -15,8 +15,8 @@ from pathlib import Path
 from IPython.display import Markdown, display
 
 import jcount
-from jcount import beyond_figures, beyond_report
-from jcount.plotting import pyplot
+from jcount.beyond import beyond_figures, beyond_report
+from jcount.findings.plotting import pyplot
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 

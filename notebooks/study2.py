@@ -11,7 +11,7 @@
 from IPython.display import Markdown, display
 
 import jcount
-from jcount import report
+from jcount.findings import report
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
@@ -50,5 +50,5 @@ if have:
 
 # %%
 if have:
-    from jcount import show
+    from jcount.beyond import show
     show.show_counts(run.path, seed=0)

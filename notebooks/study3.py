@@ -14,7 +14,7 @@
 from IPython.display import Markdown, display
 
 import jcount
-from jcount import report
+from jcount.findings import report
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
@@ -54,7 +54,7 @@ if have:
 # %%
 from pathlib import Path
 
-from jcount import show
+from jcount.beyond import show
 
 chosen = next((p for p in (Path("../results/study3_chosen"), Path("results/study3_chosen"))
                if (p / "metrics.npz").exists()), None)

@@ -17,7 +17,9 @@ work = Path(tempfile.mkdtemp())
 os.environ["JCOUNT_CACHE"] = str(work / "cache")
 
 import jcount
-from jcount import report, run, studies
+from jcount import studies
+from jcount.findings import report
+from jcount.studies import run
 from jcount.config import NetworkConfig
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with

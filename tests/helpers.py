@@ -6,8 +6,9 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from jcount import learning, studies
+from jcount import studies
 from jcount.config import NetworkConfig
+from jcount.engine import learning
 from jcount.scene import layouts
 
 # the network tests' tiny network

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jcount import JcountError, analysis, studies
-from jcount.skills import SKILLS
+from jcount import JcountError, reference, studies
+from jcount.findings import analysis
+from jcount.model.skills import SKILLS
 
 # Three groups with means 2, 5, 8 and unit within-group variance: SSB = 54 (df 2),
 # SSW = 6 (df 6), so F = 27 and, for F(2, d), p = (1 + 2F/d)^(-d/2) = 10^-3.
@@ -42,12 +43,12 @@ def test_t_test_from_mean_sd_n():
 def test_children_comparison():
     assert analysis.children_sd(0.5) == pytest.approx(math.sqrt(0.125))
     model = {s: np.full(30, p) + np.linspace(-0.1, 0.1, 30)
-             for s, p in studies.CHILDREN.items()}
+             for s, p in reference.CHILDREN.items()}
     res = analysis.vs_children(model)
-    for s, p in studies.CHILDREN.items():
+    for s, p in reference.CHILDREN.items():
         assert res[s]["df"] == 48 and res[s]["children"] == p
         assert abs(res[s]["t"]) < 1e-9 and res[s]["p"] == pytest.approx(1.0)
-    assert studies.CHILDREN_MEAN == pytest.approx(0.70)
+    assert reference.CHILDREN_MEAN == pytest.approx(0.70)
 
 
 def test_mean_ci():
@@ -114,7 +115,7 @@ def test_refine_lengths_bracket_the_target():
 
 
 def test_report_on_a_folder_without_a_run(tmp_path):
-    from jcount import report
+    from jcount.findings import report
     with pytest.raises(JcountError, match="holds no run: config.toml is missing"):
         report.write_report(tmp_path)
     with pytest.raises(JcountError, match="is not a folder"):

@@ -9,12 +9,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import (JcountError, anatomy, analysis, beyond, beyond_report, cache, cli,
-                    learning, network, puppet, run)
+from jcount import JcountError, beyond, cli
+from jcount.beyond import anatomy, beyond_report
+from jcount.beyond.trace import trace
 from jcount.config import NetworkConfig
+from jcount.engine import cache, learning
+from jcount.findings import analysis
+from jcount.model import network, puppet
+from jcount.model.skills import skill_id, targets
 from jcount.scene import layouts, render
-from jcount.skills import skill_id, targets
-from jcount.trace import trace
+from jcount.studies import run
 
 # the slow tier (an integration module): `pytest -m "not slow"` leaves it out
 pytestmark = pytest.mark.slow
@@ -349,7 +353,7 @@ def test_robustness_sets_runs_side_by_side(tiny_run, tmp_path, monkeypatch):
     found where ``jcount beyond`` puts them by default."""
     import shutil
 
-    from jcount import robustness
+    from jcount.beyond import robustness
     monkeypatch.chdir(tmp_path)
     copy = tmp_path / "copy"
     shutil.copytree(tiny_run, copy)
@@ -414,8 +418,9 @@ def test_show_episode_is_the_evaluations_own_loop(tiny_run):
     """The episode's words and points are what the evaluation decides for the same seed,
     skill and test layout (``encoders.decisions`` over the whole test batch); its frames
     show the hands that loop drew: none at step 0, then the last step's point."""
-    from jcount import encoders, show
-    from jcount.evaluation import ALL_SKILLS
+    from jcount.beyond import show
+    from jcount.engine.evaluation import ALL_SKILLS
+    from jcount.model import encoders
     run_ = analysis.load_run(tiny_run)
     cfg = run_.config
     params = jax.tree.map(lambda a: a[0], cache.load_final(cfg, [0]))
@@ -443,7 +448,7 @@ def test_show_episode_is_the_evaluations_own_loop(tiny_run):
 
 
 def test_show_layouts_and_bad_inputs(tiny_run, tmp_path, capsys):
-    from jcount import show
+    from jcount.beyond import show
     np.testing.assert_array_equal(show.parse_layout("1:0, 3, 10:4"),
                                   [-1, 0, -1, 2, -1, -1, -1, -1, -1, -1, 4])
     for text, message in (("1,1:3", "two balls in column 1"), ("0,1,2,3,4,5,6,7,8,9,10",

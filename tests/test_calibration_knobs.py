@@ -8,10 +8,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, encoders, learning, network, optim, programs
+from jcount import JcountError
 from jcount.config import UNCALIBRATED, Config
+from jcount.engine import learning, optim, programs
+from jcount.model import encoders, network
+from jcount.model.skills import SKILLS
 from jcount.scene import postures, render
-from jcount.skills import SKILLS
 
 from helpers import SMALL, batch as _batch, lively as _lively
 
@@ -42,7 +44,7 @@ def test_teacher_forced_fast_paths_refuse_a_pointing_puppet(scene, monkeypatch):
     """Their frame table has no two-hand frames under teacher forcing: were a puppet
     sequence to point, its own hand would be dropped. Make it point: they refuse, and
     the plain path shows both hands."""
-    from jcount import skills
+    from jcount.model import skills
     assert skills.own_and_puppet_hands() == ()
     monkeypatch.setattr(skills, "_POINTS", skills._POINTS | skills._PUPPET)
     assert skills.own_and_puppet_hands() == ("puppet",)
@@ -129,7 +131,7 @@ def test_mixed_fast_paths_equal_plain(scene, path):
 
 
 def test_the_mix_draws_its_share():
-    from jcount import programs
+    from jcount.engine import programs
     key = jax.random.PRNGKey(0)
     draws = np.stack([np.asarray(programs.closed_sequences(key, 0.25, it, 40))
                       for it in range(50)])

@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from jcount import cli
+from jcount import cli, studies
 
 
 def test_scene_writes_png(tmp_path):
@@ -96,9 +96,9 @@ def test_study_file_and_report_errors_name_the_problem(tmp_path, capsys):
     assert not (tmp_path / "out").exists()
     assert cli.main(["report", str(tmp_path)]) == 2
     assert "holds no run: config.toml is missing" in capsys.readouterr().err
-    assert cli.default_out(3, "paper") == "results/study3"
-    assert cli.default_out(2, "quick") == "results/study2-quick"
-    assert cli.default_out("sweeps/mine.toml", "quick") == "results/mine-quick"
+    assert studies.default_out(3, "paper") == "results/study3"
+    assert studies.default_out(2, "quick") == "results/study2-quick"
+    assert studies.default_out("sweeps/mine.toml", "quick") == "results/mine-quick"
 
 
 def test_sweep_errors_before_compiling(tmp_path, capsys):
@@ -115,7 +115,9 @@ def test_sweep_errors_before_compiling(tmp_path, capsys):
 def test_first_seed_sets_the_seeds_and_the_rerun_command(tmp_path, monkeypatch):
     """--first-seed K --seeds N runs seeds K..K+N-1; the study file and first seed are
     what a report's rerun command names."""
-    from jcount import analysis, report, run, studies
+    from jcount import studies
+    from jcount.findings import analysis, report
+    from jcount.studies import run
     seen = {}
 
     def fake(cfg, seeds, out, **kw):

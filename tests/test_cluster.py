@@ -1,4 +1,4 @@
-"""Sweeps and studies through Ray (``--ray``; jcount/cluster.py), on a local cluster of 2
+"""Sweeps and studies through Ray (``--ray``; jcount/cluster/), on a local cluster of 2
 worker CPUs: the same outputs as in one process, bit for bit, also when a worker is
 killed mid-task; and a clear error where Ray is absent."""
 import dataclasses
@@ -9,8 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from jcount import JcountError, cli, run, sweep
+from jcount import JcountError, cli, sweep
 from jcount.cluster import Cluster, shards_of
+from jcount.studies import run
 
 from helpers import tiny, write as _write
 
@@ -174,7 +175,7 @@ def test_a_killed_drivers_local_cluster_ends_with_it(tmp_path):
     watchdog started beside a local cluster kills every process the cluster started."""
     import subprocess
     import time
-    from jcount import cluster
+    from jcount.cluster import reaper
     code = ("import time\nfrom jcount import cluster\n"
             "cluster.connect(cluster.Cluster(None, 1))\nprint('up', flush=True)\n"
             "time.sleep(600)")
@@ -182,12 +183,12 @@ def test_a_killed_drivers_local_cluster_ends_with_it(tmp_path):
                               text=True, cwd=tmp_path,
                               env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
     assert driver.stdout.readline().strip() == "up"
-    started = {p: cluster._proc_stat(p)[19] for p in cluster._descendants(driver.pid)}
+    started = {p: reaper.proc_stat(p)[19] for p in reaper.descendants(driver.pid)}
     assert any("raylet" in open(f"/proc/{p}/cmdline").read() for p in started)
     driver.kill()
     driver.wait()
     alive = lambda: [p for p, t in started.items()
-                     if (s := cluster._proc_stat(p)) is not None and s[19] == t
+                     if (s := reaper.proc_stat(p)) is not None and s[19] == t
                      and s[0] != "Z"]
     deadline = time.time() + 30
     while alive() and time.time() < deadline:

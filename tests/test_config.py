@@ -58,7 +58,7 @@ def test_bad_values_name_their_field(change, field):
 
 def test_conv_bias_init_starts_the_conv_biases_and_keeps_old_digests(tmp_path):
     import jax
-    from jcount import network
+    from jcount.model import network
     moved = studies.study_config(2, "paper")
     assert moved.network.conv_bias_init == -0.2      # calibration4's choice, the default
     cfg = dataclasses.replace(moved, network=NetworkConfig(conv_bias_init=0.0))

@@ -5,9 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import data, devices, network, programs
 from jcount.config import NetworkConfig
-from jcount.encoders import conv, local, loop
+from jcount.engine import data, devices, programs
+from jcount.model import network
+from jcount.model.encoders import conv, local, loop
 from jcount.scene import render
 
 
@@ -18,14 +19,14 @@ def test_conv_pool_equals_lax_conv(activation, kernel, pool):
     params = network.init_params(jax.random.key(0), net)
     params["conv"]["b"] = jnp.asarray([0.05, -0.02, 0.1])
     images = jnp.clip(jax.random.uniform(jax.random.key(1), (3, 17, 23)) - 0.3, 0.0, 1.0)
-    ct = jax.random.normal(jax.random.key(2), network._pooled(params, net, images).shape)
+    ct = jax.random.normal(jax.random.key(2), network.pooled_features(params, net, images).shape)
 
     def loss(fn):
         return lambda p: jnp.sum(fn(p, net, images) * ct)
     np.testing.assert_allclose(conv.fast_pooled(params, net, images),
-                               network._pooled(params, net, images), rtol=1e-6, atol=1e-6)
+                               network.pooled_features(params, net, images), rtol=1e-6, atol=1e-6)
     g_fast = jax.grad(loss(conv.fast_pooled))(params)["conv"]
-    g_ref = jax.grad(loss(network._pooled))(params)["conv"]
+    g_ref = jax.grad(loss(network.pooled_features))(params)["conv"]
     for name in ("w", "b"):
         scale = float(jnp.abs(g_ref[name]).max())
         assert scale > 0
@@ -80,7 +81,7 @@ def test_closed_loop_backward_equals_autodiff():
     own = np.asarray(loop.closed_loop(G, c, U, *args)[1])
     assert len(np.unique(own)) >= 3
     np.testing.assert_array_equal(own[:, 4], np.arange(15) % 12)    # given, not closed
-    _, _, used = loop._scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
+    _, _, used = loop.scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
                                     jax.nn.sigmoid, lambda h, o, r, s: (h, o, r))
     assert (np.asarray(used) >= 24).any(), "some steps must show two hands"
     for a, b in zip(jax.grad(fast, (0, 1, 2))(G, c, U), jax.grad(plain, (0, 1, 2))(G, c, U)):
@@ -155,7 +156,8 @@ def test_local_hidden3_backward_equals_autodiff(monkeypatch):
 def test_test_sets_rendered_once_equal_rendered_each_time():
     """A run's pre-rendered test images (sharded over the devices, an odd run count) are
     its own, and evaluating from them gives what rendering inside the evaluation gives."""
-    from jcount import evaluation, studies
+    from jcount import studies
+    from jcount.engine import evaluation
     cfg = studies.study_config(2, "quick")
     keys = data.seed_keys([3, 4, 5])
     tests = data.test_sets(cfg, keys, 0)["all"]

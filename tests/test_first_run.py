@@ -12,8 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jcount import JcountError, analysis, cli, report, run, studies, sweep, training
+from jcount import JcountError, cli, studies, sweep
+from jcount.engine import training
+from jcount.findings import analysis, report
 from jcount.io import atomic_path, load_npz
+from jcount.studies import run
 from jcount.sweep import spec as sweep_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +44,7 @@ def test_main_command_on_a_pristine_clone_writes_nowhere_committed(tmp_path):
     argv = shlex.split(main.split("&&", 1)[1])
     assert argv[0] == "jcount"
     args = cli.make_parser().parse_args(argv[1:])       # its arguments parse
-    out = args.out or cli.default_out(args.study, args.scale)
+    out = args.out or studies.default_out(args.study, args.scale)
     clone = tmp_path / "clone"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
     listed = subprocess.run(["git", "-C", str(clone), "ls-files", "--", out],
@@ -169,10 +172,10 @@ def test_degenerate_statistics_are_worded_for_what_they_are():
     assert np.isnan(t["p"]) and report._not_significant(t["p"])
     assert "undefined" in report._fmt_t(t) and "n/a" not in report._fmt_t(t)
     f = analysis.anova({"a": [0.1] * 30, "b": [0.2] * 30, "c": [0.3] * 30})
-    text = report._fmt_stat("F(2, 87)", f["F"], f["p"], f["df"][1])
+    text = report.fmt_stat("F(2, 87)", f["F"], f["p"], f["df"][1])
     assert np.isinf(f["F"]) and "inf" in text and "no variance" in text and "p <" not in text
     one = analysis.anova({"a": [0.1], "b": [0.2], "c": [0.3]})
-    assert "one seed per group" in report._fmt_stat("F(2, 0)", one["F"], one["p"], 0)
+    assert "one seed per group" in report.fmt_stat("F(2, 0)", one["F"], one["p"], 0)
 
 
 def test_results_get_the_users_umask(tmp_path):
@@ -189,7 +192,7 @@ def test_import_changes_no_process_setting():
     """`import jcount` (and its modules) leaves XLA_FLAGS and JAX's device count alone;
     `jcount.configure()` sets them, and says so."""
     code = ("import os, jax\n"
-            "import jcount, jcount.run, jcount.sweep, jcount.cli\n"
+            "import jcount, jcount.studies.run, jcount.sweep, jcount.cli\n"
             "assert 'XLA_FLAGS' not in os.environ, os.environ.get('XLA_FLAGS')\n"
             "assert jax.config.jax_num_cpu_devices == -1\n"
             "done = jcount.configure(devices=3)\n"
@@ -243,7 +246,7 @@ def test_a_run_folder_has_one_writer_and_a_killed_ones_lock_is_stale(tmp_path, c
 
 
 def test_the_cache_trains_a_seed_set_in_one_process(tmp_path, monkeypatch):
-    from jcount import cache
+    from jcount.engine import cache
     monkeypatch.setenv("JCOUNT_CACHE", str(tmp_path))
     cfg = studies.pretraining_config("quick")
     lock = (cache.seed_file(cfg, 0).parent

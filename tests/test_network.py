@@ -5,11 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import encoders, evaluation, learning, network
 from jcount.config import NetworkConfig
-from jcount.encoders import local
+from jcount.engine import evaluation, learning
+from jcount.model import encoders, network
+from jcount.model.encoders import local
+from jcount.model.skills import N_STEPS, nearest_posture, targets
 from jcount.scene import render
-from jcount.skills import N_STEPS, nearest_posture, targets
 
 from helpers import SMALL, batch as _batch, lively as _lively
 

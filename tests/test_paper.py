@@ -10,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jcount import JcountError, cli, paper, run
+from jcount import JcountError, cli
+from jcount.studies import paper, run
 
 sys.path.insert(0, str(Path(__file__).parent))
 from helpers import tiny
@@ -102,7 +103,7 @@ def test_paper_keeps_what_is_complete_and_refuses_another_run(whole, tmp_path, m
 
 def test_findings_table_rows(whole):
     """Each study's rows are its report's findings, "yes" exactly where they hold."""
-    from jcount import analysis, report
+    from jcount.findings import analysis, report
     out, _ = whole
     names = paper.folder_names("quick")
     table = paper.findings_table(out, "quick", _configs(), _pre())

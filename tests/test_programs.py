@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jcount import analysis, programs, studies
+from jcount import studies
 from jcount.config import BEFORE, Config, NetworkConfig, from_dict
+from jcount.engine import programs
+from jcount.findings import analysis
 
 RESULTS = Path(__file__).resolve().parent.parent / "results"
 

@@ -10,8 +10,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, checkpoints, data, programs, run, studies, training
-from jcount import cache as cache_mod
+from jcount import JcountError, studies
+from jcount.engine import checkpoints, data, programs, training
+from jcount.engine import cache as cache_mod
+from jcount.studies import run
 
 from helpers import tiny
 
@@ -273,7 +275,7 @@ def test_bad_run_arguments(cache, tmp_path):
 def test_report_of_a_study(study, tmp_path):
     import shutil
 
-    from jcount import report
+    from jcount.findings import report
     out = tmp_path / "run"
     shutil.copytree(study[0], out)
     path = report.write_report(out)
@@ -319,7 +321,7 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     4 (the same pre-trained networks, training and test sets); a kill in the fine phase
     keeps the coarse metrics and resumes to the same result; one length per program
     gives the same runs again."""
-    from jcount import analysis
+    from jcount.findings import analysis
     picked = []
 
     def pick(means, step):
@@ -366,7 +368,7 @@ def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_pat
     every set); the other length's equal it at its end and are NaN before; a kill in the
     second training of the chosen length resumes to the same metrics; the report and the
     statistics give the other length its end alone."""
-    from jcount import analysis
+    from jcount.findings import analysis
     plain = _metrics(study[0])
     chosen = analysis.choose_length(analysis.load_run(study[0]))
     cfg = tiny()
@@ -399,7 +401,7 @@ def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_pat
     same = lambda d: json.dumps(d, sort_keys=True)        # (NaN p of a tiny run)
     assert same(full[str(L_other)]["distance"]) == same(analysis.study_statistics(
         analysis.load_run(study[0]))["by_length"][str(L_other)]["distance"])
-    from jcount import report
+    from jcount.findings import report
     text = "\n".join(report._section(analysis.load_run(tmp_path), 3, full[str(L_other)], {}))
     assert f"L = {L_other} was evaluated at its end only" in text
     assert "Skills 1-3 through" not in text

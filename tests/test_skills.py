@@ -3,7 +3,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, skills
+from jcount import JcountError
+from jcount.model import skills
 from jcount.scene.postures import BASE, gesture_targets
 
 # 3 balls in columns 1, 4, 9 (rows arbitrary).

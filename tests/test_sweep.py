@@ -12,9 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, data, learning, network, padding, run, studies, sweep, training
+from jcount import JcountError, studies, sweep
 from jcount.config import NetworkConfig
+from jcount.engine import data, learning, training
+from jcount.model import network, padding
 from jcount.scene import layouts, render
+from jcount.studies import run
 from jcount.sweep import runner as sweep_runner
 
 from helpers import write as _write

@@ -133,7 +133,7 @@ RENDERINGS = {"standard": (1.0, 1.0), "bright": (1.3, 1.5)}
 
 
 @functools.cache
-def _scene_numpy(targets: str = "limits", rendering: str = "standard"
+def scene_numpy(targets: str = "limits", rendering: str = "standard"
                  ) -> tuple[np.ndarray, ...]:
     balls, hand = RENDERINGS[rendering]
     return (np.minimum(ball_sprites() * np.float32(balls), 1.0).astype(np.float32),
@@ -146,7 +146,7 @@ def make_scene(targets: str = "limits", rendering: str = "standard") -> Scene:
     (``postures.gesture_targets``); ``rendering``: one of ``RENDERINGS``."""
     if rendering not in RENDERINGS:
         raise ValueError(f"unknown rendering {rendering!r}; known: {tuple(RENDERINGS)}")
-    return Scene(*(jnp.asarray(a) for a in _scene_numpy(targets, rendering)))
+    return Scene(*(jnp.asarray(a) for a in scene_numpy(targets, rendering)))
 
 
 def scene_of(cfg) -> Scene:

@@ -18,16 +18,11 @@ from pathlib import Path
 import tomllib
 
 from jcount import JcountError
-from jcount.config import SCALES, Config, from_dict
+from jcount.config import Config, from_dict
+from jcount.config.checks import SCALES
 from jcount.io import read_toml
 
 STUDIES = (1, 2, 3)
-
-# The children of Alibali & DiRusso (1999), small sets (7-10), percent correct.
-CHILDREN = {"count_point": 0.825, "count_nopoint": 0.50, "puppet": 0.775}
-CHILDREN_N = 20
-CHILDREN_TRIALS = 2         # small-set trials per child and condition
-CHILDREN_MEAN = sum(CHILDREN.values()) / len(CHILDREN)      # 0.70: Study 3's target
 
 _STUDY_KEYS = {"study", "description", "main", "quick", "network"} | {
     f.name for f in dataclasses.fields(Config)} - {"pretraining", "scale", "study"}
@@ -173,3 +168,9 @@ def scale_changes(study, scale: str) -> list[str]:
 def description(study) -> str:
     return study_file(study)[1].get("description", "")
 
+
+def default_out(study, scale: str) -> str:
+    """results/study<N> at the paper's scale, results/study<N>-quick at the quick one (a
+    study file: its name instead of study<N>)."""
+    name = Path(study).stem if isinstance(study, str) else f"study{study}"
+    return f"results/{name}" + ("" if scale == "paper" else f"-{scale}")

@@ -22,7 +22,7 @@ its progress is checkpointed, so a killed sweep resumes. The output: ``points.cs
 ``figures/``.
 
 The package, one job a module: ``spec`` reads a sweep file into its points' configs,
-``groups`` decides which points share a program (with ``jcount.cost``'s model),
+``groups`` decides which points share a program (with ``engine.cost``'s model),
 ``memory`` refuses what would not fit, ``runner`` trains the groups and writes the
 outputs, ``results`` turns scores into tables, ``figures`` draws them.
 """

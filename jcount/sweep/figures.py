@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jcount.plotting import pyplot
+from jcount.findings.plotting import pyplot
 from jcount.sweep.results import importance, marginal
 from jcount.sweep.spec import SCORES
 

@@ -8,9 +8,9 @@ import dataclasses
 import json
 from typing import NamedTuple
 
-from jcount import cost
 from jcount.config import INIT_ONLY, Config
-from jcount.programs import ACTIVATION_FIELDS, VALUE_FIELDS, WIDTH_FIELDS
+from jcount.engine import cost
+from jcount.engine.programs import ACTIVATION_FIELDS, VALUE_FIELDS, WIDTH_FIELDS
 
 # a config's labels: read by no program
 LABELS = ("study", "scale")

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 
 from jcount import JcountError
-from jcount.analysis import mean_ci
+from jcount.findings.analysis import mean_ci
 from jcount.io import read_json
-from jcount.metrics import select
-from jcount.skills import SKILLS
+from jcount.model.skills import SKILLS
+from jcount.runfolder.metrics import select
 from jcount.sweep.spec import SCORES, Sweep
 
 def point_scores(metrics: dict, stages: list[str], eval_every: int, score: str

@@ -13,12 +13,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jcount import JcountError, cache, checkpoints, data, padding, programs, training
+from jcount import JcountError
 from jcount import config as config_mod
+from jcount.engine import cache, checkpoints, data, programs, training
+from jcount.engine.memory import check_memory
 from jcount.io import atomic_path, code_commit, exclusive, json_safe, load_npz, save_npz
+from jcount.model import padding
 from jcount.sweep.figures import figures as draw_figures
 from jcount.sweep.groups import Group, _group_config, run_config
-from jcount.sweep.memory import check_memory
 from jcount.sweep.results import (best_point, importance, point_scores, point_table)
 from jcount.sweep.spec import SCORES, Sweep, load_sweep
 
@@ -109,7 +111,7 @@ def describe(sweep: Sweep) -> dict:
 
 
 def _group_digest(sweep: Sweep, gi: int) -> str:
-    return config_mod._digest([describe(sweep), gi])
+    return config_mod.hash_of([describe(sweep), gi])
 
 
 def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
@@ -123,8 +125,7 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
     (``jcount.cluster.Cluster``): each group a Ray task, with the same outputs
     (``on_poll``: its test seam)."""
     if cluster is not None:
-        from jcount import cluster as cluster_mod
-        cluster_mod.require_ray()
+        cluster.require()
         if stop_after is not None:
             raise JcountError("stop_after is the in-process sweep's test seam")
     sweep = load_sweep(path, memory_limit)
@@ -142,8 +143,6 @@ def run_sweep(path: str | Path, out: str | Path, *, resume: bool = False,
 
 def _run_sweep(sweep: Sweep, out: Path, progress: bool, one_by_one: bool,
                stop_after: int | None, cluster, on_poll) -> dict:
-    if cluster is not None:
-        from jcount import cluster as cluster_mod
     spec = describe(sweep)
     if not (out / "sweep.json").exists():
         with atomic_path(out / "sweep.json") as tmp:
@@ -179,7 +178,7 @@ def _run_sweep(sweep: Sweep, out: Path, progress: bool, one_by_one: bool,
         if cluster is not None:
             todo = {gi: (out / "groups" / f"g{gi}.checkpoint.npz", _group_digest(sweep, gi))
                     for gi in range(len(sweep.groups)) if gi not in scores}
-            cluster_mod.run_groups(cluster, sweep, todo, finished, bar, on_poll)
+            cluster.run_groups(sweep, todo, finished, bar, on_poll)
             groups_run = len(todo)
         for gi, g in enumerate(sweep.groups):
             if gi in scores:

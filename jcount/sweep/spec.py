@@ -12,11 +12,12 @@ from typing import NamedTuple
 from jcount import JcountError, studies
 from jcount import config as config_mod
 from jcount.config import Config, NetworkConfig, StageConfig
+from jcount.config.checks import SCALES
+from jcount.engine.memory import available_bytes, estimated_bytes
+from jcount.engine.programs import VALUE_FIELDS
 from jcount.io import read_toml
-from jcount.programs import VALUE_FIELDS
-from jcount.skills import COUNTING
+from jcount.model.skills import COUNTING
 from jcount.sweep.groups import Group, make_groups
-from jcount.sweep.memory import available_bytes, estimated_bytes
 
 
 class Score(NamedTuple):
@@ -200,8 +201,8 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
     if "base" not in data:
         _fail(where, "needs `base`: a study (1, 2, 3) or a study .toml file")
     scale = data.get("scale", "quick")
-    if scale not in config_mod.SCALES:
-        _fail(where, f"scale must be one of {', '.join(config_mod.SCALES)}, got {scale!r}")
+    if scale not in SCALES:
+        _fail(where, f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
     base = _base_config(where, data["base"], scale, path)
     if base.main is not None and base.main.lengths:
         _fail(where, "the base has a length search (main.lengths); a sweep point trains "

@@ -1,0 +1,298 @@
+"""The frozen, validated run configuration (paper Table 1; design.md "The network",
+"Learning", "The run").
+
+Shape-deciding values (layer sizes, kernel, pool, the skills of a batch, iteration counts)
+are static: they pick the compiled program. Learning rates and the Study 3 schedule are
+passed to the program as traced arrays. Everything is validated here, before any compile,
+and errors name the field.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from jcount.config.checks import fail, validate
+from jcount.scene import camera
+
+
+# The fields added after the first digests, each with the value it had before it
+# existed (which every earlier config holds implicitly): a config's digests leave a
+# field at that value out (``Config._keyed``), so every config reads as it did before
+# the field existed, whatever the field's default is now. Per part of the config.
+BEFORE = {
+    "network": {"conv_bias_init": 0.0, "trigger_init_scale": 1.0},
+    "stage": {"lengths": (), "refine": 0, "lengths_per_program": 0, "puppet_errors": 0.0,
+              "search_curves": "all"},
+    "config": {"closed_share": 0.0, "rendering": "standard"},
+}
+# The network fields read by the initialisation alone, each at its value from before it
+# existed: no compiled program depends on them (``network.computed`` sets them so; a
+# sweep's points differing in them share one program).
+INIT_ONLY = {f: BEFORE["network"][f] for f in ("conv_bias_init", "trigger_init_scale")}
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The network of design.md "The network"; defaults are the paper's Table 1."""
+    filters: int = 7
+    kernel: int = 3
+    pool: int = 2
+    hidden3: int = 130
+    hidden4: int = 135
+    conv_activation: str = "relu"
+    hidden3_activation: str = "tanh"
+    hidden4_activation: str = "sigmoid"
+    # Every conv filter's bias at initialisation (SPEC 5a: the initialisation is a
+    # calibration knob). 0.0 is Keras' zeros (the value before the calibration's fourth
+    # phase, config.UNCALIBRATED); a negative value starts the camera noise of the black
+    # background below the ReLU, so Hidden 3's 8778 inputs start near zero
+    # (../shared/evidence/hidden3-collapse.md). -0.2 was chosen by
+    # results/sweeps/calibration4 on the precondition alone. Read only by
+    # ``network.init_params``: no compiled program depends on it.
+    conv_bias_init: float = -0.2
+    # A factor on the Glorot draw of Hidden 4's two trigger rows (its input weights from
+    # the gesture and number triggers) at initialisation, also an initialisation knob:
+    # how strongly Hidden 4 starts apart between trigger on and off may decide whether
+    # pointing is learned from the gesture trigger or from the visual line, which the
+    # pre-training never shows apart (results/evidence/main-dip.md). 1.0: Glorot's.
+    trigger_init_scale: float = 1.0
+
+    def conv_shape(self) -> tuple[int, int]:
+        """Spatial size after the valid convolution."""
+        return camera.HEIGHT - self.kernel + 1, camera.WIDTH - self.kernel + 1
+
+    def pooled_shape(self) -> tuple[int, int]:
+        h, w = self.conv_shape()
+        return h // self.pool, w // self.pool
+
+    def flat_size(self) -> int:
+        h, w = self.pooled_shape()
+        return h * w * self.filters
+
+
+@dataclass(frozen=True)
+class StageConfig:
+    """One training session: the sub-batches it trains, its length and its rates.
+
+    ``skills`` are the fixed sub-batches (one per skill, each of the batch's 10 layouts).
+    A stage with a ``schedule`` adds one more sub-batch per iteration whose counting skill
+    (count_point, count_nopoint, puppet) is drawn with probabilities interpolated linearly
+    from ``schedule[0]`` at the start to ``schedule[1]`` at the end (Study 3)."""
+    name: str
+    skills: tuple[str, ...]
+    iterations: int
+    eta_num: float
+    eta_gest: float
+    train_number: bool = True                 # False: gesture pre-training's mask
+    schedule: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    extra_sets_every_point: bool = False      # close/far at every point, not only the last
+    # Study 3's length search: one run per length and seed, in one program. Each run
+    # trains for its own length L (its schedule spans exactly L iterations) and is
+    # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
+    # ``iterations`` per seed.
+    lengths: tuple[int, ...] = ()
+    # A coarse-then-fine length search (design.md "The run"): after ``lengths`` (the coarse
+    # grid), the lengths every ``refine`` iterations strictly between the two adjacent
+    # coarse lengths whose mean counting accuracy brackets the children's 70 % (next to
+    # the closest) are trained too. 0: the coarse grid alone.
+    refine: int = 0
+    # How many lengths one program trains (each seed at each: its runs' networks,
+    # optimizer states and test images are in memory together); the programs run one
+    # after another, the fine phase's too. 0: every length in one program.
+    lengths_per_program: int = 0
+    # Which lengths of a search are evaluated through their training: "all" (every point
+    # of every length, as ``eval_every`` and ``extra_sets_every_point`` ask), or "chosen":
+    # the search evaluates each length at its end only (every test set), then trains the
+    # chosen length (``analysis.choose_length``, over coarse and fine) again, alone and
+    # from the same pre-trained networks, with its full curves; those runs replace its
+    # search runs (they train the same, bit for bit). Nothing the paper's analysis reads
+    # of a length other than the chosen one is lost but its curves.
+    search_curves: str = "all"
+    # The puppet-incorrect condition in training (design.md "Beyond the paper"): each
+    # sequence of the puppet's sub-batch is, with this probability, one whose puppet
+    # skips a ball or points at one twice (``puppet.training_hands``); its words are
+    # still the balls' count. 0: the puppet is always correct.
+    puppet_errors: float = 0.0
+
+    @property
+    def n_sub_batches(self) -> int:
+        return len(self.skills) + (self.schedule is not None)
+
+    @property
+    def run_lengths(self) -> tuple[int, ...]:
+        """The training length of each run per seed (one unless a length search)."""
+        return self.lengths or (self.iterations,)
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole run: the network, the two pre-trainings and (optionally) the main training."""
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    pretraining: tuple[StageConfig, ...] = ()
+    main: StageConfig | None = None
+    study: int = 0                  # 0: pre-training only
+    scale: str = "paper"
+    reduction: str = "sum"          # how a batch's per-sequence losses are reduced
+    # The unknowns that calibration sets (design.md "Calibration"): the own hand in
+    # training's images ("closed": the posture nearest the last output, as in evaluation;
+    # "teacher": the last step's target), the gesture targets' scaling ("limits" or the
+    # postures' "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one
+    # multiplier of every stage's rates (their ratios stay Table 1's). Defaults by the
+    # calibration sweep (sweeps/calibration.toml, docs/design.md): the only point whose 8
+    # seeds all point well after both pre-trainings.
+    feedback: str = "teacher"
+    # "mix" (scheduled sampling): each training sequence is fed back closed loop with
+    # probability ``closed_share`` (drawn per sequence and iteration; traced), else
+    # teacher-forced. Only "mix" reads it; with any other feedback it must be 0.
+    closed_share: float = 0.0
+    targets: str = "limits"
+    # How the scene is drawn (``render.RENDERINGS``): "standard", or an alternative for
+    # the robustness of the findings (design.md "Beyond the paper").
+    rendering: str = "standard"
+    optimizer: str = "adam"
+    momentum: float = 0.0
+    rate_scale: float = 2.0
+    eval_every: int = 50            # iterations per jitted chunk and between evaluations
+    train_batches: int = 1000
+    test_batches: int = 50
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def stages(self) -> tuple[StageConfig, ...]:
+        return self.pretraining + ((self.main,) if self.main is not None else ())
+
+    def to_dict(self) -> dict:
+        """Every field, but those at their value from before they existed (``BEFORE``)
+        where that is still their default: a config file reads as before, and reads
+        back the same (a field whose default has moved since is always written)."""
+        return _leave_out(self, lambda f, before, default: before == default)
+
+    def _keyed(self) -> dict:
+        """The fields the digests see: those not at their value from before they
+        existed (``BEFORE``), so every config's digest is what it was before."""
+        return _leave_out(self, lambda f, before, default: True)
+
+    def pretraining_key(self) -> str:
+        """A digest of everything that decides a seed's pre-trained network."""
+        d = self._keyed()
+        keep = {k: d[k] for k in ("network", "pretraining", "reduction", "eval_every",
+                                  "train_batches", "test_batches", "rendering")
+                + TRAINING_FIELDS if k in d}
+        keep["version"] = PRETRAINING_VERSION
+        return hash_of(keep)
+
+    def digest(self) -> str:
+        return hash_of(self._keyed())
+
+
+# The Config fields of how a network is trained (the calibration's knobs), and their
+# values before the calibration (with the conv biases' start before its fourth phase):
+# what the evidence experiments (experiments/) measured against, and what
+# jcount/studies/uncalibrated*.toml keep reachable.
+TRAINING_FIELDS = ("feedback", "closed_share", "targets", "optimizer", "momentum",
+                   "rate_scale")
+UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
+                "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0,
+                "network": NetworkConfig(conv_bias_init=0.0)}
+
+# Bump when a change to the code changes what a pre-trained network is (4: the per-step
+# accuracies join the metrics).
+PRETRAINING_VERSION = 4
+
+
+def _defaults(cls) -> dict:
+    return {f.name: (f.default if f.default is not dataclasses.MISSING
+                     else f.default_factory()) for f in dataclasses.fields(cls)
+            if f.default is not dataclasses.MISSING
+            or f.default_factory is not dataclasses.MISSING}
+
+
+def _leave_out(cfg: "Config", when) -> dict:
+    """``cfg`` as a dict without each field at its ``BEFORE`` value for which
+    ``when(field, before, default)`` holds."""
+    d = dataclasses.asdict(cfg)
+    parts = [("config", d, _defaults(Config)), ("network", d["network"], _defaults(NetworkConfig))]
+    parts += [("stage", s, _defaults(StageConfig))
+              for s in list(d["pretraining"]) + ([d["main"]] if d["main"] else [])]
+    for part, fields, defaults in parts:
+        for f, before in BEFORE[part].items():
+            if fields[f] == before and when(f, before, defaults[f]):
+                del fields[f]
+    return d
+
+
+def hash_of(obj) -> str:
+    text = json.dumps(obj, sort_keys=True, default=list)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def to_toml(cfg: Config) -> str:
+    d = cfg.to_dict()
+    lines = [f"{k} = {_toml_value(v)}" for k, v in d.items()
+             if k not in ("network", "pretraining", "main")]
+    lines += ["", "[network]"] + [f"{k} = {_toml_value(v)}" for k, v in d["network"].items()]
+    stages = [("pretraining", s) for s in d["pretraining"]]
+    if d["main"] is not None:
+        stages.append(("main", d["main"]))
+    for table, stage in stages:
+        header = f"[[{table}]]" if table == "pretraining" else "[main]"
+        lines += ["", header] + [f"{k} = {_toml_value(v)}" for k, v in stage.items()
+                                 if v is not None]
+    return "\n".join(lines) + "\n"
+
+
+def _stage_from_dict(where: str, d: dict) -> StageConfig:
+    known = {f.name for f in dataclasses.fields(StageConfig)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        fail(where, f"unknown field(s) {unknown}")
+    d = dict(d)
+    if "skills" in d:
+        d["skills"] = tuple(d["skills"])
+    if d.get("schedule") is not None:
+        d["schedule"] = tuple(tuple(p) for p in d["schedule"])
+    if isinstance(d.get("lengths"), list):
+        d["lengths"] = tuple(d["lengths"])
+    try:
+        return StageConfig(**d)
+    except TypeError as e:
+        fail(where, str(e))
+
+
+def from_dict(d: dict) -> Config:
+    known = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        fail("", f"unknown field(s) {unknown}")
+    d = dict(d)
+    net = d.pop("network", {})
+    unknown = sorted(set(net) - {f.name for f in dataclasses.fields(NetworkConfig)})
+    if unknown:
+        fail("network", f"unknown field(s) {unknown}")
+    pre = tuple(_stage_from_dict(f"pretraining[{i}]", s)
+                for i, s in enumerate(d.pop("pretraining", ())))
+    main = d.pop("main", None)
+    main = _stage_from_dict("main", main) if main is not None else None
+    return Config(network=NetworkConfig(**net), pretraining=pre, main=main, **d)
+
+
+def load_toml(path: str | Path) -> Config:
+    from jcount.io import read_toml
+    return from_dict(read_toml(path, "config file"))

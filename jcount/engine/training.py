@@ -1,0 +1,247 @@
+"""The host loop (paper, "Training description"; design.md "The run"): stages trained
+chunk by chunk for every run at once, evaluated between chunks, checkpointed after a
+chunk every ``CHECKPOINT_EVERY_S`` seconds, with a progress bar; a killed run resumes
+bit-identical to an uninterrupted one."""
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from pathlib import Path
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jcount import JcountError
+from jcount.config import Config, StageConfig
+from jcount.engine.checkpoints import Checkpoint, write_checkpoint
+from jcount.engine.data import seed_keys, test_sets, training_sets
+from jcount.engine.devices import SEED_BATCH, place_runs
+from jcount.engine.programs import (NetValues, RunValues, init_opt_state, make_chunk,
+                                    make_evaluate, program, render_tests, run_values)
+from jcount.model.skills import COUNTING
+from jcount.runfolder.metrics import TEST_SETS, empty_metrics, select
+from jcount.scene import render
+
+
+# The programs called so far in this process (``timed``: a first call compiles).
+_CALLED: set[int] = set()
+
+
+@contextlib.contextmanager
+def timed(clock: dict | None, key: str, program=None):
+    """Add the block's wall time to ``clock[key]`` (a run's time per kind of work:
+    train, evaluate, render, checkpoint). A ``program``'s first call in this process
+    goes to ``clock["first_calls"]`` instead: it compiles (or loads) the program, then
+    runs it once. Callers block on the program's outputs inside the block."""
+    t = time.perf_counter()
+    yield
+    first = program is not None and id(program) not in _CALLED
+    if program is not None:
+        _CALLED.add(id(program))
+    if clock is not None:
+        k = "first_calls" if first else key
+        clock[k] = clock.get(k, 0.0) + time.perf_counter() - t
+
+
+def clock_summary(clock: dict, wall_s: float) -> dict:
+    """``clock`` for a summary: seconds per kind of work, "other" the rest of
+    ``wall_s`` (the host's statistics and writing the run's files among it)."""
+    out = {k: round(v, 1) for k, v in clock.items() if not k.startswith("_")}
+    out["other"] = round(wall_s - sum(out.values()), 1)
+    return out
+
+
+# How often a run writes its checkpoint (after the first chunk that ends this long after
+# the last write): each write of 30 runs' networks and Adam states is 0.7 GB, a few
+# seconds, and a chunk of Study 3's search 30-60 s. A kill loses at most this much.
+# ``$JCOUNT_CHECKPOINT_EVERY_S`` sets it (0: after every chunk; the tests, whose kills
+# wait for a checkpoint, and Ray tasks started from them, inherit it).
+CHECKPOINT_EVERY_S = 300.0
+
+
+def checkpoint_every_s() -> float:
+    text = os.environ.get("JCOUNT_CHECKPOINT_EVERY_S")
+    if text is None:
+        return CHECKPOINT_EVERY_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value >= 0:
+        raise JcountError(f"$JCOUNT_CHECKPOINT_EVERY_S must be seconds >= 0, got {text!r}")
+    return value
+
+
+class RunInterrupted(Exception):
+    """Raised by ``stop_after`` (a test seam that stands for a kill after a checkpoint)."""
+
+
+def _progress(total: int, desc: str, enabled: bool, initial: int = 0):
+    """A bar that starts at ``initial`` iterations (a resumed run's): they count toward
+    the total, not toward the rate."""
+    from tqdm import tqdm
+    return tqdm(total=total, initial=initial, desc=desc, unit="it", disable=not enabled,
+                dynamic_ncols=True, smoothing=0.3)
+
+
+def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
+    """The bar's note: current accuracies (standard test set, mean over seeds) of the
+    skills the stage is learning: pointing's gesture, recitation's and counting's number;
+    none where no run was evaluated (a search's points between its lengths' ends)."""
+    if np.isnan(acc[:, 0]).all():
+        return ""
+    mean = lambda skill, metric: float(np.nanmean(select(acc, skill=skill, metric=metric)))
+    parts = [f"point {mean('pointing', 'gesture'):.2f}"]
+    if stage.train_number:
+        if "recitation" in stage.skills:
+            parts.append(f"recite {mean('recitation', 'number'):.2f}")
+        counting = [s for s in COUNTING if s in stage.skills or stage.schedule is not None]
+        if counting:
+            value = np.mean([mean(s, "number") for s in counting])
+            parts.append(f"count {value:.2f}")
+    return " ".join(parts)
+
+
+def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point: int,
+                    stage: StageConfig, eval_every: int, net_values: NetValues,
+                    clock: dict | None = None) -> None:
+    """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
+    iteration is at most their length): the standard test set always; close and far at
+    every point if the stage asks, else at each run's last point. A search that keeps
+    the chosen length's curves alone (``search_curves = "chosen"``) evaluates each run
+    at its last point only, every set. ``images``: the stage's rendered test sets,
+    filled as each is first needed."""
+    it = point * eval_every
+    active = it <= m["lengths"]
+    last = it == m["lengths"]
+    ends_only = stage.search_curves == "chosen"
+    for ti, name in enumerate(TEST_SETS):
+        every = not ends_only and (ti == 0 or stage.extra_sets_every_point)
+        mask = active if every else last
+        if mask.any():
+            if name not in images:
+                with timed(clock, "render", render_tests()):
+                    images[name] = render_tests()(scene, tests[name])
+                    images[name].block_until_ready()
+            with timed(clock, "evaluate", evaluate):
+                m["accuracy"][:, point, ti] = np.asarray(
+                    evaluate(params, scene, tests[name], images[name], jnp.asarray(mask),
+                             net_values))
+
+
+def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state,
+                 values: RunValues, scene, train, schedule_keys):
+    """One chunk of the runs still training at ``start`` (``start < lengths``; a length is
+    a multiple of the chunk, so a run trains all of it or none): the others are not given
+    to the program and stay as they are (losses NaN, skills -1). The program held a
+    conditional around the training step before (one per run and iteration); a run of
+    Study 3's search (60 runs) then trained at half the speed of a run alone (30 runs),
+    with the conditional once per chunk at 1/1.45 of it (on a busy machine); without
+    any, 60 runs cost what 30 do per run (``experiments/search_cost.py``,
+    results/evidence/search-cost.json).
+    Returns (params, opt_state, losses [R, n, 2], skills [R, n, n_sub]), the last two
+    as numpy."""
+    active = np.flatnonzero(start < lengths)
+    if len(active) == len(lengths):
+        params, opt_state, ls, skills = chunk(params, opt_state, values, scene, train,
+                                              schedule_keys, jnp.int32(start))
+        return params, opt_state, np.asarray(ls), np.asarray(skills)
+    take = lambda tree: place_runs(jax.tree.map(lambda a: a[active], tree))
+    p, o, ls_a, sk_a = chunk(take(params), take(opt_state), take(values), scene,
+                             take(train), take(schedule_keys), jnp.int32(start))
+    put = lambda tree, sub: place_runs(jax.tree.map(lambda a, b: a.at[active].set(b),
+                                                    tree, sub))
+    ls_a, sk_a = np.asarray(ls_a), np.asarray(sk_a)
+    ls = np.full((len(lengths),) + ls_a.shape[1:], np.nan, np.float32)
+    skills = np.full((len(lengths),) + sk_a.shape[1:], -1, np.int32)
+    ls[active], skills[active] = ls_a, sk_a
+    return put(params, p), put(opt_state, o), ls, skills
+
+
+def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
+               ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
+               progress: bool = True, stop_after: int | None = None, encoder: str = "local",
+               seed_batch: int | None = None, values: dict[str, RunValues] | None = None,
+               traced: frozenset = frozenset(),
+               on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None,
+               every_s: float | None = None):
+    """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
+    keys) for ``seeds`` (one per run) from ``params``; checkpoint after a chunk every
+    ``every_s`` seconds (default ``checkpoint_every_s()``; and at a ``stop_after``).
+    ``values``: each stage's traced values per run (a sweep group's, its points'
+    concatenated, ``traced`` saying which network settings vary); else the config's
+    (``programs.run_values``).
+    ``on_chunk(iterations_done)``: called after every chunk. ``scene``: in place of
+    ``render.scene_of(cfg)`` (an experiment's other gesture targets). Each
+    stage starts with a fresh optimizer state. ``clock``: where the time goes
+    (``timed``). Returns ``(params, metrics)``, metrics per stage name."""
+    keys = seed_keys(seeds)
+    n = len(seeds)
+    scene = render.scene_of(cfg) if scene is None else scene
+    train = training_sets(cfg, keys)
+    seed_batch = SEED_BATCH if seed_batch is None else seed_batch
+    if values is None:
+        values = {s.name: run_values(cfg, s, n) for s in stages}
+    evaluate = make_evaluate(cfg, seed_batch, traced)
+    metrics = dict(resume.metrics) if resume else {}
+    first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
+    if resume:
+        params = resume.params
+    params = place_runs(params)
+    total = sum(s.iterations for s in stages)
+    done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
+    chunks_run = 0
+    every = checkpoint_every_s() if every_s is None else every_s
+    last_write = time.perf_counter()
+    bar = _progress(total, stages[first_stage].name, progress, initial=done)
+    try:
+        for si in range(first_stage, len(stages)):
+            stage = stages[si]
+            bar.set_description(stage.name)
+            n_chunks = stage.iterations // cfg.eval_every
+            tests = test_sets(cfg, keys, stage_offset + si)
+            images = {}
+            chunk = make_chunk(program(cfg, stage, encoder=encoder, batch=seed_batch,
+                                       traced=traced))
+            stage_values = place_runs(values[stage.name])
+            lengths = np.asarray(stage_values.lengths, np.int64)
+            start_chunk = first_chunk if si == first_stage else 0
+            opt_state = place_runs(resume.opt_state if resume and si == first_stage
+                                   and start_chunk else init_opt_state(cfg, params))
+            m = metrics.get(stage.name)
+            if m is None or start_chunk == 0:
+                m = empty_metrics(cfg, stage, n)
+                m["lengths"] = lengths
+                _evaluate_point(evaluate, params, scene, tests, images, m, 0, stage,
+                                cfg.eval_every, stage_values.network, clock)
+            metrics[stage.name] = m
+            for c in range(start_chunk, n_chunks):
+                start = c * cfg.eval_every
+                with timed(clock, "train", chunk):
+                    params, opt_state, ls, skills = _train_chunk(
+                        chunk, start, lengths, params, opt_state, stage_values, scene,
+                        train, keys.schedule)
+                    sl = slice(start, start + cfg.eval_every)
+                    m["loss"][:, sl] = ls
+                    m["skills"][:, sl] = skills
+                _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
+                                cfg.eval_every, stage_values.network, clock)
+                stopping = stop_after is not None and chunks_run + 1 >= stop_after
+                if stopping or time.perf_counter() - last_write >= every:
+                    with timed(clock, "checkpoint"):
+                        write_checkpoint(ckpt_path, digest, seeds,
+                                         Checkpoint(si, c + 1, params, metrics, opt_state))
+                    last_write = time.perf_counter()
+                bar.update(cfg.eval_every)
+                note = _accuracy_note(m["accuracy"][:, c + 1], stage)
+                if note:
+                    bar.set_postfix_str(note)
+                if on_chunk is not None:
+                    on_chunk(cfg.eval_every)
+                chunks_run += 1
+                if stop_after is not None and chunks_run >= stop_after:
+                    raise RunInterrupted(f"stopped after {chunks_run} chunks")
+    finally:
+        bar.close()
+    return params, metrics

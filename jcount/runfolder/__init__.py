@@ -1,0 +1,1 @@
+"""A run folder's format: its files and its metrics arrays."""

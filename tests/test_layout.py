@@ -1,0 +1,106 @@
+"""The package's layer map (docs/design.md "The map"): each module imports only from its
+own layer and the layers below it, lazy imports included, so there is no import cycle;
+no module uses another package's private name; the top level holds at most six modules
+and no module is over 400 lines."""
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+
+PACKAGE = Path(__file__).resolve().parent.parent / "jcount"
+
+# bottom to top; a module belongs to the first layer with a prefix of its name
+LAYERS = [
+    ("base", ("jcount", "jcount.io", "jcount.platform", "jcount.reference")),
+    ("scene", ("jcount.scene",)),
+    ("skills", ("jcount.model.skills",)),
+    ("config", ("jcount.config", "jcount.studies")),       # the studies' files, read
+    ("model", ("jcount.model",)),
+    ("run folder", ("jcount.runfolder",)),
+    ("engine", ("jcount.engine",)),
+    ("findings", ("jcount.findings",)),
+    ("studies", ("jcount.studies.run", "jcount.studies.paper")),
+    ("beyond", ("jcount.beyond",)),
+    ("sweeps", ("jcount.sweep",)),
+    ("cluster", ("jcount.cluster",)),
+    ("bench", ("jcount.bench",)),
+    ("cli", ("jcount.cli",)),
+]
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for f in PACKAGE.rglob("*.py"):
+        parts = f.relative_to(PACKAGE.parent).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
+    return out
+
+
+def _layer(module: str) -> int:
+    best, rank = -1, -1
+    for i, (_, prefixes) in enumerate(LAYERS):
+        for p in prefixes:
+            if (module == p or module.startswith(p + ".")) and len(p) > best:
+                best, rank = len(p), i
+    assert rank >= 0, f"{module} is in no layer"
+    return rank
+
+
+def _imports(path: Path, modules) -> set[str]:
+    """The jcount modules ``path`` imports, wherever in it (a lazy import too)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+        else:
+            continue
+        out |= {n for n in names if n in modules}
+    return out
+
+
+def test_each_module_imports_only_its_layer_and_below():
+    modules = _modules()
+    wrong = []
+    for name, path in modules.items():
+        for dep in _imports(path, modules) - {name}:
+            if _layer(dep) > _layer(name):
+                wrong.append(f"{name} ({LAYERS[_layer(name)][0]}) imports {dep} "
+                             f"({LAYERS[_layer(dep)][0]})")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_no_private_name_is_used_across_packages():
+    """``from jcount.x import _name`` and ``x._name`` on an imported jcount module, from
+    another package."""
+    modules = _modules()
+    package = lambda m: m.rsplit(".", 1)[0] if modules[m].name != "__init__.py" else m
+    wrong = []
+    for name, path in modules.items():
+        tree = ast.parse(path.read_text())
+        aliases = {}
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module in modules:
+                for a in node.names:
+                    full = f"{node.module}.{a.name}"
+                    if full in modules:
+                        aliases[a.asname or a.name] = full
+                    elif a.name.startswith("_") and package(node.module) != package(name):
+                        wrong.append(f"{name}: from {node.module} import {a.name}")
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                    and not node.attr.startswith("__")
+                    and isinstance(node.value, ast.Name) and node.value.id in aliases
+                    and package(aliases[node.value.id]) != package(name)):
+                wrong.append(f"{name}: {node.value.id}.{node.attr}")
+    assert not wrong, "\n".join(sorted(set(wrong)))
+
+
+def test_the_top_level_is_small_and_no_module_is_long():
+    top = sorted(p.name for p in PACKAGE.glob("*.py"))
+    assert len(top) <= 6, top
+    long = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 400}
+    assert not long, long
