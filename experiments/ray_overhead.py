@@ -1,5 +1,5 @@
-"""What running through Ray costs (README "On a cluster"; jcount/cluster/__init__.py): the
-quick sweep (sweeps/quick.toml, one group) in this process, then through a local Ray cluster
+"""What running through Ray costs (results/README.md "Speed"; jcount/cluster/): the quick
+sweep (sweeps/quick.toml, one group) in this process, then through a local Ray cluster
 of this machine's CPUs, with its one task holding every CPU (Ray's own overhead: worker
 start, transfers, polling) and holding one (a local cluster of one-CPU workers, as the
 tests use). Each from a fresh cache and output folder, one after another, in one run;

@@ -1,7 +1,7 @@
 """``jcount paper``: the whole protocol in one command equals the studies run one by one
 (bit for bit), resumes a study killed in it, keeps what is complete, refuses a folder
-that holds another run before anything compiles, and its findings table is the
-README's."""
+that holds another run before anything compiles, and its findings table is
+results/README.md's."""
 import dataclasses
 import json
 import sys
@@ -137,5 +137,6 @@ def test_pretraining_and_kept_rows_by_hand():
 
 
 def test_readme_findings_table_is_generated_from_results():
-    """The README's table is ``jcount paper``'s, from the committed studies."""
-    assert paper.readme_table(ROOT / "README.md") == paper.findings_table(ROOT / "results")
+    """results/README.md's table is ``jcount paper``'s, from the committed studies."""
+    assert (paper.readme_table(ROOT / "results" / "README.md")
+            == paper.findings_table(ROOT / "results"))

@@ -3,7 +3,7 @@ whole paper"): the shared pre-training, then Studies 1, 2 and 3 (Study 3 with it
 search), every seed as one program, in one process, so the pre-trained networks and
 every compiled program are shared. Each study's folder is what ``jcount study`` writes
 (its report included); ``report.md`` beside them indexes them with the findings table
-(``findings_table``: the README's is this table, generated, never typed) and what each
+(``findings_table``: results/README.md's is this table, generated, never typed) and what each
 stage took.
 
 The folders under ``--out`` are named as under ``results/`` (``pretrain-<scale>``,
@@ -223,7 +223,7 @@ HEADER = ["study", "finding (paper)", "paper", "ours", "holds?"]
 def findings_table(base: str | Path, scale: str = "paper", configs: dict | None = None,
                    pretraining: Config | None = None) -> list[str]:
     """The findings table of the pre-training and Studies 1-3 in ``base`` (folders named
-    as ``folder_names``), as markdown lines: the README's table. A folder made with other
+    as ``folder_names``), as markdown lines: results/README.md's table. A folder made with other
     values than ``configs`` / ``pretraining`` (default: the packaged studies at
     ``scale``, today's defaults) says so in its rows."""
     base = Path(base)
@@ -323,8 +323,8 @@ def write_index(out: str | Path, scale: str, seeds=None, configs: dict | None = 
     return path
 
 
-def readme_table(readme: str | Path = "README.md") -> list[str]:
-    """The findings table in the README, between its markers."""
+def readme_table(readme: str | Path = "results/README.md") -> list[str]:
+    """The findings table in ``results/README.md``, between its markers."""
     text = Path(readme).read_text().splitlines()
     try:
         start = text.index(README_START) + 1
