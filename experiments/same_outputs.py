@@ -1,4 +1,4 @@
-"""Whether two folders of runs hold the same outputs, bit for bit (issue 22): for each of
+"""Whether two folders of runs hold the same outputs, bit for bit: for each of
 the paper's runs (``pretrain-paper``, ``study1``, ``study2``, ``study3``) every array of
 ``metrics.npz`` (NaN equal to NaN, same shape and dtype), every field of
 ``summary.json`` but those of the machine and the moment (commit, wall time, peak

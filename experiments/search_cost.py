@@ -1,4 +1,4 @@
-"""What a run of Study 3's length search costs beside the same run alone (issue 22):
+"""What a run of Study 3's length search costs beside the same run alone:
 the main training's chunk per run-iteration and the evaluation per run, for 30 seeds
 alone (no traced lengths) and for a program of two lengths (60 runs, each run's
 length traced, as ``lengths_per_program = 2`` runs them), measured in one process,

@@ -412,7 +412,7 @@ def test_beyond_beside_a_run_trained_otherwise(tiny_run, tmp_path, monkeypatch, 
         beyond_report.check_pair(analysis.Run(out, bright, [0], {}, {}), theirs)
 
 
-# ---- jcount show (issue 21)
+# ---- jcount show
 
 def test_show_episode_is_the_evaluations_own_loop(tiny_run):
     """The episode's words and points are what the evaluation decides for the same seed,
