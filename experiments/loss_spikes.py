@@ -1,4 +1,4 @@
-"""The late loss spikes of the pre-training (design.md "Calibration"): how many, where,
+"""The late loss spikes of the pre-training (decisions.md "Calibration"): how many, where,
 and what Adam does before one.
 
     python experiments/loss_spikes.py count DIR [DIR ...]

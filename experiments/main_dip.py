@@ -1,5 +1,5 @@
 """What happens to skills 1-3 in the main training's first iterations (the "main-start
-dip", design.md "Calibration"): an instrumented run of Study 2's main training from the
+dip", decisions.md "Calibration"): an instrumented run of Study 2's main training from the
 seeds' pre-trained networks (the pre-training cache is used or filled), one seed at a
 time, one iteration at a time, with the project's own update (``learning.train_step``)
 on the main training's own data.

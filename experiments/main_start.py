@@ -1,5 +1,5 @@
 """Where the dip at the main training's start comes from (skills 1-3 "close to 100 %"
-through the main trainings is a precondition, design.md "Calibration"): Study 2's main
+through the main trainings is a precondition, decisions.md "Calibration"): Study 2's main
 training, its first 150 iterations, from the seeds' pre-trained networks (the calibrated
 defaults; the pre-training cache is used or filled), with Adam or SGD at the paper's
 rates and at twice them, with skills 1-3 and none or one of the counting skills (which

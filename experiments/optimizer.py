@@ -1,5 +1,5 @@
 """Is plain SGD what sets the pace of gesture pre-training? The paper's 2000 iterations
-at its rate 0.004, once with jcount's SGD (design.md "Learning") and once with Adam (Kingma &
+at its rate 0.004, once with jcount's SGD (decisions.md "Learning") and once with Adam (Kingma &
 Ba 2015; beta1 0.9, beta2 0.999, epsilon 1e-7 as in Keras) at the same rate. The paper
 names its learning rates but not its optimizer; 0.001-0.004 are typical Adam rates.
 Everything else as in jcount (the same data, initialisation, losses, closed loop; the

@@ -1,6 +1,6 @@
 """How the pace of gesture pre-training depends on its learning rate: pointing's gesture
 accuracy after the paper's 2000 iterations at eta_gest = 0.004 x each factor, two seeds.
-Evidence for the pace question (docs/design.md, "Pre-training at the paper's pace"); it
+Evidence for the pace question (docs/decisions.md, "Pre-training at the paper's pace"); it
 changes no default.
 
     python experiments/rate.py [--factors 1,2,4,8] [--seeds 2] [--iterations 2000]

@@ -1,4 +1,4 @@
-"""Evidence for the batch reduction of the losses (design.md "Learning"): gesture
+"""Evidence for the batch reduction of the losses (decisions.md "Learning"): gesture
 pre-training at the paper's rate (eta_gest 0.004), one seed, the batch's losses summed vs
 averaged.
 

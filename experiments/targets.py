@@ -1,11 +1,11 @@
 """Does the precision the gesture targets demand set the pace of gesture pre-training? The
 paper's 2000 iterations at its rate, with the gesture targets (the 12 postures' joint
-angles) scaled three ways: by the joint limits (design.md "The scene", the default), and
+angles) scaled three ways: by the joint limits (decisions.md "The scene", the default), and
 by the postures' own range per joint onto [0, 1] or onto [0.1, 0.9] (a min-max
 normalisation of the collected data, which the paper may have used: it does not say). The
 images, the hands and everything else stay as they are; the nearest-posture choice (the
 closed loop and the gesture accuracy) uses the same scaled table as the targets. Evidence
-for the pace question (docs/design.md, "Pre-training at the paper's pace"); it changes no
+for the pace question (docs/decisions.md, "Pre-training at the paper's pace"); it changes no
 default.
 
     python experiments/targets.py [--seeds 4] [--iterations 2000]

@@ -1,4 +1,4 @@
-"""The ``jcount`` command line (design.md "The run")."""
+"""The ``jcount`` command line (architecture.md "The run")."""
 from __future__ import annotations
 
 import argparse

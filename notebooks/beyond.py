@@ -2,7 +2,7 @@
 # # Beyond the paper, from its committed results
 #
 # The analyses the paper did not run, on the final networks of Study 2 and of Study 3 at
-# its chosen length (docs/design.md, "Beyond the paper"): the children's puppet-incorrect
+# its chosen length (docs/decisions.md, "Beyond the paper"): the children's puppet-incorrect
 # condition, the anatomy of counting errors, and Hidden 4 over a count.
 #
 # This notebook reads only `results/beyond/` (written by

@@ -3,7 +3,7 @@
 #
 # jcount renders the robot's camera: white table-tennis balls on a black table (5 rows x
 # 11 columns), the trigger line at the right edge, and the iCub's hand pointing at a
-# column of the lowest row (design.md "The scene", "Skills", paper Fig. 2c-e). This
+# column of the lowest row (decisions.md "The scene", "Skills", paper Fig. 2c-e). This
 # notebook draws a few frames and the targets each skill asks for on one layout.
 
 # %%

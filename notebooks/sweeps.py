@@ -75,7 +75,7 @@ show("phase2_full")
 show("quick")
 
 # %% [markdown]
-# ## The calibration of the pre-training (design.md "Calibration"): the precondition
+# ## The calibration of the pre-training (decisions.md "Calibration"): the precondition
 # `jcount sweep sweeps/calibration.toml --out results/sweeps/calibration`: both
 # pre-trainings, 8 seeds, scored by the lowest of pointing after each pre-training and
 # recitation and do-nothing after the second. Every point's parts of that score:

@@ -1,4 +1,4 @@
-"""The unknowns that calibration sets (design.md "Calibration"): training's hand feedback,
+"""The unknowns that calibration sets (decisions.md "Calibration"): training's hand feedback,
 the gesture targets' scaling, the optimizers, the rate multiplier; each checked by hand,
 and the fast path against the plain one."""
 import dataclasses

@@ -1,4 +1,4 @@
-"""The package's layer map (docs/design.md "The map"): each module imports only from its
+"""The package's layer map (docs/architecture.md "The map"): each module imports only from its
 own layer and the layers below it, lazy imports included, so there is no import cycle;
 no module uses another package's private name; the top level holds at most six modules
 and no module is over 400 lines."""

@@ -1,4 +1,4 @@
-"""Kinematics, camera, posture table and rendering (design.md "The scene")."""
+"""Kinematics, camera, posture table and rendering (decisions.md "The scene")."""
 import jax
 import jax.numpy as jnp
 import numpy as np

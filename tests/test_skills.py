@@ -1,4 +1,4 @@
-"""Targets of every skill, worked out by hand (design.md "Skills")."""
+"""Targets of every skill, worked out by hand (decisions.md "Skills")."""
 import jax.numpy as jnp
 import numpy as np
 import pytest

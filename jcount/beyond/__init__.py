@@ -1,4 +1,4 @@
-"""Beyond the paper (design.md "Beyond the paper"; SPEC 11): analyses of a study's final
+"""Beyond the paper (decisions.md "Beyond the paper"; SPEC 11): analyses of a study's final
 networks (kept by the run, ``cache.load_final``), on the standard test set of its main
 training, seed by seed: the puppet-incorrect condition (``model.puppet``), the anatomy
 of counting errors (``beyond.anatomy``) and Hidden 4 over a count (principal components).

@@ -1,4 +1,4 @@
-"""The anatomy of counting errors (design.md "Beyond the paper"): what a wrong counting
+"""The anatomy of counting errors (decisions.md "Beyond the paper"): what a wrong counting
 sequence's words did, and what its own pointing did at the same steps. Host numpy over
 ``beyond.trace``'s per-step decisions.
 

@@ -1,4 +1,4 @@
-"""``jcount beyond``'s figures (design.md "Beyond the paper"): the puppet-incorrect
+"""``jcount beyond``'s figures (decisions.md "Beyond the paper"): the puppet-incorrect
 condition, the anatomy of the errors, Hidden 4's trajectories."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``jcount beyond RUN_DIR``'s outputs (design.md "Beyond the paper"): the per-seed
+"""``jcount beyond RUN_DIR``'s outputs (decisions.md "Beyond the paper"): the per-seed
 arrays (``beyond.npz``), their statistics over seeds (``beyond.json``), ``report.md``
 and ``figures/``, in a folder of their own (``results/beyond/<run>``)."""
 from __future__ import annotations
@@ -18,7 +18,7 @@ from jcount.model.skills import COUNTING, SKILLS
 
 def findings(st: dict) -> list[tuple[str, bool, str]]:
     """(statement, holds, numbers): what a researcher would ask of these analyses first,
-    stated before any was run (design.md "Beyond the paper")."""
+    stated before any was run (decisions.md "Beyond the paper")."""
     pu, pt, h4 = st["puppet"], st["anatomy"]["pointing"], st["hidden4"]
     sig = lambda d: _finite(d["p"]) and d["p"] < 0.05
     lower = all(sig(pu[e]["right_vs_correct"]) and pu[e]["right"]["mean"]

@@ -1,4 +1,4 @@
-"""The robustness of the findings (design.md "Beyond the paper"): the same study run
+"""The robustness of the findings (decisions.md "Beyond the paper"): the same study run
 more than once (another set of seeds, another rendering of the scene), and which of its
 findings hold in every run: the paper's (``report.findings``) and, where ``jcount
 beyond`` has analysed a run, those beyond it (``beyond_report.findings``).

@@ -1,4 +1,4 @@
-"""See a count (design.md "See a count"): one episode of a run's final network,
+"""See a count (decisions.md "See a count"): one episode of a run's final network,
 step by step: the camera image with the hand it drew (and the puppet's), the word it
 said and the target word, the column it pointed at and the target column, the first
 wrong step, and its gesture output's joints against the target's. The episode is the

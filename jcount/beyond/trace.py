@@ -1,4 +1,4 @@
-"""Every step of a count (design.md "Beyond the paper"): what the network says, where it
+"""Every step of a count (decisions.md "Beyond the paper"): what the network says, where it
 points, the hands in its images and, if asked, Hidden 4, from a run's final networks.
 The evaluation's closed loop (``encoders.loop``), the local path, keeping more per step;
 the puppet's hand is whatever the sequences' targets say (``model.puppet``'s incorrect

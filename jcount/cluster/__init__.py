@@ -1,4 +1,4 @@
-"""Sweeps and studies on a Ray cluster (design.md "Ray"; ``--ray [ADDRESS]``).
+"""Sweeps and studies on a Ray cluster (architecture.md "Ray"; ``--ray [ADDRESS]``).
 
 Ray (an optional extra, ``pip install -e '.[ray]'``) schedules, retries and moves the
 results; jcount's programs are unchanged. One Ray task per group of runs: a sweep's

@@ -1,4 +1,4 @@
-"""The frozen, validated run configuration (paper Table 1; design.md "The network",
+"""The frozen, validated run configuration (paper Table 1; decisions.md "The network",
 "Learning", "The run").
 
 Shape-deciding values (layer sizes, kernel, pool, the skills of a batch, iteration counts)
@@ -36,7 +36,7 @@ INIT_ONLY = {f: BEFORE["network"][f] for f in ("conv_bias_init", "trigger_init_s
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """The network of design.md "The network"; defaults are the paper's Table 1."""
+    """The network of decisions.md "The network"; defaults are the paper's Table 1."""
     filters: int = 7
     kernel: int = 3
     pool: int = 2
@@ -94,7 +94,7 @@ class StageConfig:
     # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
     # ``iterations`` per seed.
     lengths: tuple[int, ...] = ()
-    # A coarse-then-fine length search (design.md "The run"): after ``lengths`` (the coarse
+    # A coarse-then-fine length search (architecture.md "The run"): after ``lengths`` (the coarse
     # grid), the lengths every ``refine`` iterations strictly between the two adjacent
     # coarse lengths whose mean counting accuracy brackets the children's 70 % (next to
     # the closest) are trained too. 0: the coarse grid alone.
@@ -111,7 +111,7 @@ class StageConfig:
     # search runs (they train the same, bit for bit). Nothing the paper's analysis reads
     # of a length other than the chosen one is lost but its curves.
     search_curves: str = "all"
-    # The puppet-incorrect condition in training (design.md "Beyond the paper"): each
+    # The puppet-incorrect condition in training (decisions.md "Beyond the paper"): each
     # sequence of the puppet's sub-batch is, with this probability, one whose puppet
     # skips a ball or points at one twice (``puppet.training_hands``); its words are
     # still the balls' count. 0: the puppet is always correct.
@@ -136,7 +136,7 @@ class Config:
     study: int = 0                  # 0: pre-training only
     scale: str = "paper"
     reduction: str = "sum"          # how a batch's per-sequence losses are reduced
-    # The unknowns that calibration sets (design.md "Calibration"): the own hand in
+    # The unknowns that calibration sets (decisions.md "Calibration"): the own hand in
     # training's images ("closed": the posture nearest the last output, as in evaluation;
     # "teacher": the last step's target), the gesture targets' scaling ("limits" or the
     # postures' "range"), the optimizer ("sgd", with ``momentum``, or "adam"), and one
@@ -150,7 +150,7 @@ class Config:
     closed_share: float = 0.0
     targets: str = "limits"
     # How the scene is drawn (``render.RENDERINGS``): "standard", or an alternative for
-    # the robustness of the findings (design.md "Beyond the paper").
+    # the robustness of the findings (decisions.md "Beyond the paper").
     rendering: str = "standard"
     optimizer: str = "adam"
     momentum: float = 0.0

@@ -1,4 +1,4 @@
-"""The network cache (design.md "The run"): the two pre-trainings are shared by every
+"""The network cache (architecture.md "The run"): the two pre-trainings are shared by every
 study, so each seed's pre-trained network is saved once in ``$JCOUNT_CACHE`` (default
 ``~/.cache/jcount``), keyed by the config that made it, and reused. Each seed's final
 network of a study's main training (one length per seed: not a length search) is kept

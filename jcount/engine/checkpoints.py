@@ -1,4 +1,4 @@
-"""Checkpoints (design.md "The run"): a run's parameters, optimizer state and metrics
+"""Checkpoints (architecture.md "The run"): a run's parameters, optimizer state and metrics
 so far, saved atomically after a chunk (every ``training.CHECKPOINT_EVERY_S``) and
 checked, on resume, against the run that wants them (format, config digest, seeds,
 position, every shape)."""

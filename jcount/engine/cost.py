@@ -1,4 +1,4 @@
-"""The cost model (design.md "Sweeps"): the FLOPs of one training iteration on each path,
+"""The cost model (architecture.md "Sweeps"): the FLOPs of one training iteration on each path,
 from the shapes of what it computes, and this project's measured throughput and compile
 times. ``jcount bench`` reports the FLOPs beside what it times; a sweep decides by them
 whether padding Hidden 3 / Hidden 4 widths pays."""

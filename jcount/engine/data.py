@@ -1,4 +1,4 @@
-"""Each seed's keys and data (paper, "Training dataset"; design.md "The run"): its
+"""Each seed's keys and data (paper, "Training dataset"; architecture.md "The run"): its
 network initialisation, its training set and each stage's fresh test sets, all from
 ``PRNGKey(seed)`` alone."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Evaluation on a test set (paper, "Training description"; design.md "The run").
+"""Evaluation on a test set (paper, "Training description"; architecture.md "The run").
 
 Every test batch holds the 10 layouts (numerosities 1..10) under all 6 skills. Per skill
 and numerosity, three accuracies over the test set's batches:

@@ -1,4 +1,4 @@
-"""Learning (paper, "Pre-training sessions"; design.md "Learning"): losses, the stage's
+"""Learning (paper, "Pre-training sessions"; decisions.md "Learning"): losses, the stage's
 trainable mask and one update (grads, the optimizer's step, the mask; the optimizers are
 ``engine.optim``'s).
 

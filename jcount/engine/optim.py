@@ -1,4 +1,4 @@
-"""The optimizers (design.md "Learning"), written by hand, each an ``(init, update)`` pair
+"""The optimizers (decisions.md "Learning"), written by hand, each an ``(init, update)`` pair
 (stax's idiom): ``init(params) -> state`` for one run, ``update(grads, state, etas) ->
 (step, state)``, and the update is ``params -= step``. A state is a dict of parameter-
 shaped trees (and Adam's step count), empty for plain SGD; each stage starts from a

@@ -1,4 +1,4 @@
-"""The jitted programs a run calls (design.md "The run"): a chunk of ``eval_every``
+"""The jitted programs a run calls (architecture.md "The run"): a chunk of ``eval_every``
 training iterations of every run as one ``lax.scan``, the evaluation on a test set, the
 test images' rendering. Each is written for one run and batched over the run axis
 (``devices.over_seeds``); each is cached by what decides its shapes, so the rates (data)

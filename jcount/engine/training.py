@@ -1,4 +1,4 @@
-"""The host loop (paper, "Training description"; design.md "The run"): stages trained
+"""The host loop (paper, "Training description"; architecture.md "The run"): stages trained
 chunk by chunk for every run at once, evaluated between chunks, checkpointed after a
 chunk every ``CHECKPOINT_EVERY_S`` seconds, with a progress bar; a killed run resumes
 bit-identical to an uninterrupted one."""

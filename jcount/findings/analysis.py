@@ -1,4 +1,4 @@
-"""The paper's statistics (paper, "Experimental studies"; design.md "Studies"), computed from
+"""The paper's statistics (paper, "Experimental studies"; decisions.md "Studies"), computed from
 the files a run wrote and nothing else.
 
 Every per-seed value is a seed's accuracy on the standard test set, mean over the 10
@@ -94,7 +94,7 @@ def t_test_from_stats(mean1, sd1, n1, mean2, sd2, n2) -> dict:
 
 def children_sd(p: float) -> float:
     """The children's SD is not published: per child, a proportion of 2 small-set trials
-    with success rate p has SD sqrt(p (1 - p) / 2) (design.md "Studies")."""
+    with success rate p has SD sqrt(p (1 - p) / 2) (decisions.md "Studies")."""
     return math.sqrt(p * (1 - p) / CHILDREN_TRIALS)
 
 
@@ -249,7 +249,7 @@ def choose_length(run: Run) -> int:
 
 def refine_lengths(means: dict[int, float], step: int,
                    target: float = CHILDREN_MEAN) -> list[int]:
-    """The fine lengths of a coarse-then-fine search (design.md "The run"): every ``step``
+    """The fine lengths of a coarse-then-fine search (architecture.md "The run"): every ``step``
     strictly between the two adjacent coarse lengths whose mean counting accuracies
     (``means``: coarse length -> mean) bracket ``target``, one of them the closest to it;
     where both neighbours of the closest bracket it, the one nearer the target. None where

@@ -1,4 +1,4 @@
-"""``jcount report DIR``: a study run's figures and ``report.md`` (design.md "Studies"),
+"""``jcount report DIR``: a study run's figures and ``report.md`` (decisions.md "Studies"),
 from the files the run wrote. Every statistic with its degrees of freedom and p, the
 paper's value beside ours, and which of the paper's findings hold (the figures are
 ``study_figures``'s)."""

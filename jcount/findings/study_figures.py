@@ -1,4 +1,4 @@
-"""A study run's figures (design.md "Studies"): the accuracy curves with their 95 % CI
+"""A study run's figures (decisions.md "Studies"): the accuracy curves with their 95 % CI
 bands, the skills 1-3 through the main training, the children, close vs far rows, set
 size, Study 3's schedule and its length search; ``jcount report`` writes them beside
 ``report.md``."""

@@ -1,4 +1,4 @@
-"""The network (paper, "Network architecture", Fig. 1b; design.md "The network").
+"""The network (paper, "Network architecture", Fig. 1b; decisions.md "The network").
 
 Per time step: image -> Conv (filters x kernel x kernel, valid) -> activation -> max pool
 -> Hidden 3 (dense) -> Elman Hidden 4 (input [Hidden 3, trigger] plus its own previous
@@ -94,7 +94,7 @@ def _glorot(key: jax.Array, shape: tuple[int, ...], fan_in: int, fan_out: int) -
 def init_params(key: jax.Array, net: NetworkConfig) -> Params:
     """Glorot-uniform weights from ``key``, Hidden 4's two trigger rows times
     ``net.trigger_init_scale``; zero biases but the conv layer's, which start at
-    ``net.conv_bias_init`` (design.md "The network")."""
+    ``net.conv_bias_init`` (decisions.md "The network")."""
     k = net.kernel
     flat = net.flat_size()
     keys = dict(zip(("conv", "hidden3", "hidden4", "context", "number", "gesture"),
@@ -169,7 +169,7 @@ def _elman_step(params: Params, net: NetworkConfig, h4, pre3, trigger):
 
 
 class Hands(NamedTuple):
-    """Which hands each step's image shows (design.md "Skills"): the network's own, and the
+    """Which hands each step's image shows (decisions.md "Skills"): the network's own, and the
     puppet's in addition. [B] and [15, B]; 11 = none."""
     closed: jax.Array    # [B] bool: the own hand is that of the posture nearest the last
                          # gesture output (else ``given``)

@@ -1,4 +1,4 @@
-"""Padded widths (sweeps, design.md "Sweeps"): a network of Hidden 3 / Hidden 4 widths
+"""Padded widths (sweeps, architecture.md "Sweeps"): a network of Hidden 3 / Hidden 4 widths
 held in the arrays of a wider one, so that grid points of several widths share one
 program."""
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The puppet-incorrect condition (Alibali & DiRusso's condition 6, which the paper left
-out; design.md "Beyond the paper"): the puppet skips a ball, or points at one ball
+out; decisions.md "Beyond the paper"): the puppet skips a ball, or points at one ball
 twice, and the network counts while watching it.
 
 The puppet-correct hand (``skills.targets``) shows its j-th point at step j = 1..n: ball

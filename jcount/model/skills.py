@@ -1,4 +1,4 @@
-"""The six simulated skills (paper, "Simulated skills", Table 2; design.md "Skills").
+"""The six simulated skills (paper, "Simulated skills", Table 2; decisions.md "Skills").
 
 Skills are identified by an integer id (0..5, the paper's number minus one), which may be a
 traced array so one batch can mix skills. For a layout with n balls in columns

@@ -1,4 +1,4 @@
-"""The synthetic iCub camera (paper, "Training dataset"; design.md "The scene").
+"""The synthetic iCub camera (paper, "Training dataset"; decisions.md "The scene").
 
 - ``kinematics``: the iCub right-arm DH chain, forward kinematics, the eye position.
 - ``camera``: the pinhole camera and the 5 x 11 ball positions on the table.

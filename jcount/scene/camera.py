@@ -1,4 +1,4 @@
-"""A pinhole camera looking at the table as the iCub eyes do (design.md "The scene").
+"""A pinhole camera looking at the table as the iCub eyes do (decisions.md "The scene").
 
 The camera sits at the iCub's cyclopean eye (head chain of ``kinematics``), looks straight
 ahead (the neck undoes the torso yaw) and 25.182 deg down, as in the paper. Its intrinsics

@@ -1,4 +1,4 @@
-"""iCub right-arm kinematics (paper, "Training dataset"; design.md "The scene").
+"""iCub right-arm kinematics (paper, "Training dataset"; decisions.md "The scene").
 
 The chain is iKin's ``iCubArm("right")`` (iCub v1): three torso links followed by the seven
 arm links, standard Denavit-Hartenberg convention, ``H = Rz(q + offset) Tz(d) Tx(a) Rx(alpha)``,

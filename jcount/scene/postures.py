@@ -134,7 +134,7 @@ def gesture_targets(scaling: str = "limits") -> np.ndarray:
     """The gesture targets [12, 7]: the 12 postures' angles scaled per joint onto [0, 1],
     by the joint limits ("limits") or by the postures' own range ("range": a min-max
     normalisation of the collected angles, which spreads neighbouring columns 2-3x
-    further apart; design.md "The scene", chosen by calibration)."""
+    further apart; decisions.md "The scene", chosen by calibration)."""
     deg = posture_table()
     if scaling == "limits":
         return kinematics.scale_to_unit(deg).astype(np.float32)

@@ -124,7 +124,7 @@ def trigger_line() -> np.ndarray:
     return line
 
 
-# Alternative renderings of the scene (design.md "Beyond the paper": the robustness of
+# Alternative renderings of the scene (decisions.md "Beyond the paper": the robustness of
 # the findings): (gain of the ball sprites, gain of the hand silhouette), each clipped to
 # 1 where frames are composed. "bright": brighter balls (their brightest discs saturate,
 # so they also look larger) and a brighter hand (grey 0.45..0.93). Gains change no

@@ -1,4 +1,4 @@
-"""The paper's three studies (paper, "Experimental studies"; design.md "The run"), defined by
+"""The paper's three studies (paper, "Experimental studies"; architecture.md "The run"), defined by
 the TOML files beside this module, at the paper's scale or a quick one.
 
 A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), an optional

@@ -1,4 +1,4 @@
-"""The run (paper, "Training description"; design.md "The run"): a study's driver.
+"""The run (paper, "Training description"; architecture.md "The run"): a study's driver.
 
 ``run_study`` pre-trains the seeds (or loads them from the cache, ``engine.cache``),
 trains the main stage of every seed as one program (``engine.training``; a length search

@@ -1,5 +1,5 @@
 """Hyperparameter grid search (paper, "Network architecture": the search in two phases;
-design.md "Sweeps"): ``jcount sweep FILE --out DIR [--resume]``.
+architecture.md "Sweeps"): ``jcount sweep FILE --out DIR [--resume]``.
 
 A sweep file (``sweeps/*.toml``) is a base study config plus axes over any of its fields;
 the grid is every combination of the axes' values, each point run for the file's seeds.

@@ -1,4 +1,4 @@
-"""Which points of a sweep share one program (design.md "Sweeps"): traced values never
+"""Which points of a sweep share one program (architecture.md "Sweeps"): traced values never
 split a group; Hidden 3 / Hidden 4 widths are padded where the cost model says the
 padding costs less than the compiles it saves; anything else that decides a shape gets
 a program of its own."""

@@ -1,5 +1,5 @@
 """A sweep file read and checked: its axes, seeds, score and every point's study config,
-all before any compile (design.md "Sweeps")."""
+all before any compile (architecture.md "Sweeps")."""
 from __future__ import annotations
 
 import dataclasses
@@ -51,7 +51,7 @@ SCORES = {
                            "gesture_step"),
     "recitation_step": Score("recitation per-step number accuracy", ("recitation",),
                              "number_step"),
-    # design.md "Calibration": the paper's statements about its pre-training, as one
+    # decisions.md "Calibration": the paper's statements about its pre-training, as one
     # number per run
     "precondition": Score("the pre-training's precondition: the lowest of pointing after "
                           "the first stage and pointing, recitation and do-nothing "

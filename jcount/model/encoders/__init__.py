@@ -1,4 +1,4 @@
-"""The fast encoders (design.md "Performance"): ``network.unroll``'s 15 steps computed
+"""The fast encoders (architecture.md "Performance"): ``network.unroll``'s 15 steps computed
 faster, equal to it up to rounding (``tests/test_fast.py``), behind one ``encoder=``:
 
 - "plain": ``network.unroll`` itself, every step's image composed and encoded inside the

@@ -1,4 +1,4 @@
-"""The fast encoders' convolution + max pooling (design.md "Performance"): the same
+"""The fast encoders' convolution + max pooling (architecture.md "Performance"): the same
 function as ``network.pooled_features``, with its backward pass written out."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The local and variants encoders (design.md "Performance"): a layout's frame at any
+"""The local and variants encoders (architecture.md "Performance"): a layout's frame at any
 step is one of 24 variants (trigger line off/on x 12 hand states), or, with the puppet,
 one of the two-hand ``PAIRS``, so Hidden 3's pre-activation of every frame is computed
 once per layout, outside the scan. "variants" encodes every frame in full; "local"
@@ -93,7 +93,7 @@ def _hand_windows_of(kernel: int, pool: int):
     return (hands, *_windows([hand_boxes[h] for h in hands], net.pooled_shape()))
 
 
-# Two hands in one frame (design.md "Skills"): the puppet's hand is drawn in addition to the
+# Two hands in one frame (decisions.md "Skills"): the puppet's hand is drawn in addition to the
 # network's own. A puppet sequence always has the trigger line; its frame with own hand h
 # and puppet hand p (both pointing postures) is one of the PAIRS, h <= p (the sum is
 # symmetric; h = p is one hand drawn twice, summed and clipped like any overlay).

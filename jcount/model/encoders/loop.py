@@ -1,4 +1,4 @@
-"""The fast encoders' recurrence (design.md "Performance"): the closed loop over a table
+"""The fast encoders' recurrence (architecture.md "Performance"): the closed loop over a table
 of every frame's input to Hidden 4, with its backward pass written out; and
 ``decisions``, the evaluation's loop."""
 from __future__ import annotations
