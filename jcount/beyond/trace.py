@@ -39,7 +39,7 @@ def trace(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Ar
         return (said, seen, own) + ((h,) if hidden4 else ())
 
     out = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
-                     pair0, hands_of(tg), act, emit)
+                    pair0, hands_of(tg), act, emit)
     said, pointed, own = (a.T for a in out[:3])
     h = jnp.swapaxes(out[3], 0, 1) if hidden4 else None
     return Trace(said, pointed, own, tg.puppet_hand, h)

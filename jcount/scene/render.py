@@ -134,7 +134,7 @@ RENDERINGS = {"standard": (1.0, 1.0), "bright": (1.3, 1.5)}
 
 @functools.cache
 def scene_numpy(targets: str = "limits", rendering: str = "standard"
-                 ) -> tuple[np.ndarray, ...]:
+                ) -> tuple[np.ndarray, ...]:
     balls, hand = RENDERINGS[rendering]
     return (np.minimum(ball_sprites() * np.float32(balls), 1.0).astype(np.float32),
             np.minimum(hand_images() * np.float32(hand), 1.0).astype(np.float32),

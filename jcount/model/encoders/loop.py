@@ -61,8 +61,8 @@ def scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands: Hands, act, emit):
 
 def _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, pair0, hands, activation):
     hs, own, rows = scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands,
-                               ACTIVATION_FNS[activation],
-                               lambda h, own, rows, seen: (h, own, rows))
+                              ACTIVATION_FNS[activation],
+                              lambda h, own, rows, seen: (h, own, rows))
     return (hs, own), (G, U, hs, rows)
 
 
@@ -136,5 +136,5 @@ def decisions(params: Params, net: NetworkConfig, scene: render.Scene, balls: ja
     def emit(h, own, rows, seen):
         return jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32), seen
     said, pointed = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures,
-                               row0, pair0, hands_of(tg), act, emit)
+                              row0, pair0, hands_of(tg), act, emit)
     return said.T, pointed.T
