@@ -1,7 +1,7 @@
 """What a run of Study 3's length search costs beside the same run alone:
 the main training's chunk per run-iteration and the evaluation per run, for 30 seeds
 alone (no traced lengths) and for a program of two lengths (60 runs, each run's
-length traced, as ``lengths_per_program = 2`` runs them), measured in one process,
+length traced, as ``search.per_program = 2`` runs them), measured in one process,
 interleaved, so the ratio holds on a busy machine; and a checkpoint's write.
 
     python experiments/search_cost.py [--seeds 30] [--iterations 4] [--repeats 3]
@@ -23,6 +23,7 @@ import jax.numpy as jnp
 
 import jcount
 from jcount import studies
+from jcount.config import LengthSearch
 from jcount.engine import data, programs
 from jcount.engine.checkpoints import Checkpoint, write_checkpoint
 from jcount.scene import render
@@ -59,10 +60,9 @@ def measure(n_seeds: int, iterations: int, repeats: int) -> dict:
     paper = studies.study_config(3, "paper")
     seeds = list(range(n_seeds))
     big = 10 * iterations * (repeats + 2)         # no run stops inside the timed chunks
-    alone = dataclasses.replace(paper.main, iterations=big, lengths=(), refine=0,
-                                lengths_per_program=0, search_curves="all")
-    search = dataclasses.replace(paper.main, iterations=2 * big, lengths=(big, 2 * big),
-                                 refine=0, lengths_per_program=0, search_curves="all")
+    alone = dataclasses.replace(paper.main, iterations=big, search=None)
+    search = dataclasses.replace(paper.main, iterations=2 * big,
+                                 search=LengthSearch((big, 2 * big)))
     cfg = dataclasses.replace(paper, eval_every=iterations, main=alone)
     cases = {"alone": (alone, seeds), "search of two lengths":
              (search, [s for s in seeds for _ in range(2)]),

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 
 from jcount import studies
-from jcount.config import NetworkConfig
+from jcount.config import LengthSearch, NetworkConfig
 from jcount.engine import learning
 from jcount.scene import layouts
 
@@ -15,10 +15,11 @@ from jcount.scene import layouts
 SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
 
 
-def batch(key=1, skills=(0, 1, 2, 3, 4, 5)):
-    """A training batch of the 10 layouts drawn from ``key``, one sub-batch per skill."""
+def batch(key=1, skills=(0, 1, 2, 3, 4, 5), n_layouts=10):
+    """A training batch of the 10 layouts drawn from ``key`` (the first ``n_layouts`` of
+    them), one sub-batch per skill."""
     data = layouts.dataset(jax.random.key(key), 1)
-    return learning.Batch(layouts.Layouts(data.columns[0], data.keys[0]),
+    return learning.Batch(layouts.Layouts(data.columns[0, :n_layouts], data.keys[0, :n_layouts]),
                           jnp.asarray(skills, jnp.int32))
 
 
@@ -37,13 +38,20 @@ def tiny(study=3, lengths=(2, 4), main=4, **net):
     length search over ``lengths`` (the longest: ``main``)."""
     cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
-    shorten = lambda s: dataclasses.replace(s, iterations=4, lengths=())
-    stage = dataclasses.replace(cfg.main, iterations=main, lengths=(), refine=0,
-                                lengths_per_program=0, search_curves="all")
-    if stage.schedule is not None:
-        stage = dataclasses.replace(stage, lengths=lengths)
+    shorten = lambda s: dataclasses.replace(s, iterations=4)
+    stage = dataclasses.replace(cfg.main, iterations=main, search=None)
+    if stage.schedule is not None and lengths:
+        stage = dataclasses.replace(stage, search=LengthSearch(tuple(lengths)))
     return dataclasses.replace(cfg, pretraining=tuple(map(shorten, cfg.pretraining)),
                                main=stage)
+
+
+def searching(cfg, main=None, **fields):
+    """``cfg`` with ``main``'s (default: its own) length search's ``fields`` replaced
+    (a search of no lengths where it has none)."""
+    main = main or cfg.main
+    search = dataclasses.replace(main.search or LengthSearch(()), **fields)
+    return dataclasses.replace(cfg, main=dataclasses.replace(main, search=search))
 
 
 def write(tmp_path, text, name="grid.toml"):

@@ -213,7 +213,7 @@ def test_study3_chosen_is_results_study3s_length(name):
     root = Path(__file__).resolve().parents[1]
     cfg = studies.study_config(str(root / f"jcount/studies/{name}.toml"), "paper")
     chosen = json.loads((root / "results/study3/summary.json").read_text())["length"]
-    assert cfg.main.iterations == chosen and not cfg.main.lengths
+    assert cfg.main.iterations == chosen and cfg.main.search is None
     three = studies.study_config(3, "paper")
     assert cfg.main.schedule == three.main.schedule
     assert (cfg.rendering == "bright") == name.endswith("bright")

@@ -13,7 +13,7 @@ from jcount import JcountError, cli, sweep
 from jcount.cluster import Cluster, shards_of
 from jcount.studies import run
 
-from helpers import tiny, write as _write
+from helpers import searching, tiny, write as _write
 
 # the slow tier (an integration module): `pytest -m "not slow"` leaves it out
 pytestmark = pytest.mark.slow
@@ -106,8 +106,7 @@ def test_a_study_in_shards_equals_the_one_process_study(cluster, cache, tmp_path
     pre-training in 2 shards too; the seeds and runs put back in one order. (Two seeds,
     so that each worker's program is a shape the one process also compiles.)"""
     cfg = tiny()
-    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1,
-                                                            search_curves="chosen"))
+    cfg = searching(cfg, per_program=1, curves="chosen")
     os.environ["JCOUNT_CACHE"] = str(tmp_path / "one")  # this process's cache, not the
     try:                                                  # workers': both pre-train
         one = run.run_study(cfg, [0, 1], tmp_path / "one", progress=False)

@@ -6,6 +6,7 @@ import pytest
 
 from jcount import JcountError, config, studies
 from jcount.config import Config, NetworkConfig
+from helpers import searching
 
 
 def test_defaults_are_the_papers_table_1():
@@ -24,7 +25,7 @@ def test_defaults_are_the_papers_table_1():
         "do_nothing", "pointing", "recitation", "count_point")
     s3 = studies.study_config(3, "paper").main
     assert s3.n_sub_batches == 4 and s3.schedule == ((0.4, 0.0, 0.6), (0.81, 0.09, 0.10))
-    assert s3.extra_sets_every_point and s3.search_curves == "chosen"
+    assert s3.extra_sets_every_point and s3.search.curves == "chosen"
 
 
 def test_pretraining_is_shared_by_the_studies():
@@ -139,7 +140,9 @@ def test_toml_errors(tmp_path):
 
 def test_length_search_is_validated():
     cfg = studies.study_config(3, "paper")
-    assert cfg.main.run_lengths == tuple(range(250, 2001, 250)) and cfg.main.refine == 50
+    assert cfg.main.run_lengths == tuple(range(250, 2001, 250))
+    assert cfg.main.search == config.LengthSearch(tuple(range(250, 2001, 250)), refine=50,
+                                                  per_program=2, curves="chosen")
     assert studies.study_config(2, "paper").main.run_lengths == (2000,)
     bad = {
         "length of 0": ((0, 2000), "must be in 1..", cfg.main),
@@ -151,35 +154,62 @@ def test_length_search_is_validated():
                                  cfg.main),
         "no schedule": ((1000, 2000), "needs a schedule",
                         studies.study_config(2, "paper").main),
+        "none": ((), "a length search needs lengths", cfg.main),
     }
     for name, (lengths, message, main) in bad.items():
-        with pytest.raises(JcountError, match=rf"main \(main\)\.\w+: .*{message}"):
-            dataclasses.replace(cfg, main=dataclasses.replace(main, lengths=lengths))
+        with pytest.raises(JcountError, match=rf"main \(main\)\.search\.\w+: .*{message}"):
+            searching(cfg, main, lengths=lengths)
     for refine, message in ((25, "must be a multiple of eval_every"), (-50, "must be in 0..")):
-        with pytest.raises(JcountError, match=rf"main \(main\)\.refine: {message}"):
-            dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=refine))
-    with pytest.raises(JcountError, match="refine: refines a length search"):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=50,
-                                                          lengths_per_program=0))
-    with pytest.raises(JcountError, match="lengths_per_program: splits a length search"):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=0))
-    with pytest.raises(JcountError, match=r"lengths_per_program: must be in 0\.\."):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=-1))
-    with pytest.raises(JcountError, match=r"search_curves: must be one of \['all', "
+        with pytest.raises(JcountError, match=rf"main \(main\)\.search\.refine: {message}"):
+            searching(cfg, refine=refine)
+    with pytest.raises(JcountError, match="search.refine: refines a length search: needs at "
+                                          "least two lengths"):
+        searching(cfg, lengths=(2000,))
+    with pytest.raises(JcountError, match=r"search.per_program: must be in 0\.\."):
+        searching(cfg, per_program=-1)
+    with pytest.raises(JcountError, match=r"search.curves: must be one of \['all', "
                                           r"'chosen'\], got 'some'"):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="some"))
-    with pytest.raises(JcountError, match="search_curves: chooses the curves of a length "
-                                          "search: needs lengths"):
-        dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths=(), refine=0,
-                                                          lengths_per_program=0))
-    plain = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="all"))
-    assert "search_curves" not in plain.to_dict()["main"]    # digests as before the field
-    assert cfg.to_dict()["main"]["search_curves"] == "chosen"
-    # a stage without a length search writes no `lengths` (nor `refine`), so the digests
-    # that key the cached pre-trained networks are what they were before the fields existed
-    fields = {"lengths", "refine", "lengths_per_program"}
-    assert not fields & set(cfg.to_dict()["pretraining"][0])
-    assert fields <= set(cfg.to_dict()["main"])
+        searching(cfg, curves="some")
+
+
+def test_length_search_digests_as_the_stage_fields_it_was():
+    """The search's fields were the stage's own: a config file from before the table
+    (``lengths``, ``refine``, ``lengths_per_program``, ``search_curves`` in ``[main]``)
+    reads into it, and the digests see them where they were, each at its value from
+    before it existed left out, so every digest is what it was."""
+    cfg = studies.study_config(3, "paper")
+    flat = cfg.to_dict()
+    search = flat["main"].pop("search")
+    flat["main"].update(lengths=search["lengths"], refine=search["refine"],
+                        lengths_per_program=search["per_program"],
+                        search_curves=search["curves"])
+    assert config.from_dict(flat) == cfg
+    assert cfg._keyed()["main"] == flat["main"]
+    assert config.hash_of(flat) == cfg.digest()
+    plain = searching(cfg, refine=0, per_program=0, curves="all")
+    assert set(plain._keyed()["main"]) == set(flat["main"]) - {
+        "refine", "lengths_per_program", "search_curves"}
+    # a stage without a search: the digests see none of the four fields
+    pre = cfg._keyed()["pretraining"][0]
+    assert not {"search", "lengths", "refine", "lengths_per_program", "search_curves"} & set(pre)
+    with pytest.raises(JcountError, match=r"main: a length search is its \[search\] table"):
+        config.from_dict({**flat, "main": {**flat["main"], "search": search}})
+    with pytest.raises(JcountError, match=r"main.search: unknown field\(s\) \['length'\]"):
+        config.from_dict({**flat, "main": {**cfg.to_dict()["main"], "search": {"length": 1}}})
+
+
+def test_a_search_without_lengths_is_none(tmp_path):
+    """``search = {}`` (as a file extending Study 3 writes to train one length) or a
+    table of lengths ``[]`` and defaults is no search; a config with a search reads back
+    from its TOML the same."""
+    cfg = studies.study_config(3, "paper")
+    main = cfg.to_dict()["main"]
+    for table in ({}, {"lengths": []}):
+        d = cfg.to_dict()
+        d["main"] = dict(main, search=table, iterations=2000)
+        assert config.from_dict(d).main.search is None
+    (tmp_path / "c.toml").write_text(config.to_toml(cfg))
+    assert config.load_toml(tmp_path / "c.toml") == cfg
 
 
 def _study_file(tmp_path, text):

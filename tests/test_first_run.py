@@ -77,8 +77,8 @@ def test_quick_scale_says_what_it_changes(tmp_path):
         "main.iterations 2000 -> 800", "test_batches 50 -> 20"]
     assert studies.scale_changes(3, "quick")[2:5] == [
         "main.iterations 2000 -> 800",
-        "main.lengths [250, 500, 750, 1000, 1250, 1500, 1750, 2000] -> [200, 400, 600, 800]",
-        "main.refine 50 -> 100"]
+        "main.search.lengths [250, 500, 750, 1000, 1250, 1500, 1750, 2000] -> [200, 400, 600, 800]",
+        "main.search.refine 50 -> 100"]
     assert studies.scale_changes(2, "paper") == []
     # a file without a [quick] table keeps its own length at the quick scale
     mine = tmp_path / "mine.toml"

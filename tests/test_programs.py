@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from jcount import studies
-from jcount.config import BEFORE, Config, NetworkConfig, from_dict
+from jcount.config import BEFORE, Config, LengthSearch, NetworkConfig, from_dict
 from jcount.engine import programs
 from jcount.findings import analysis
 
@@ -33,8 +33,8 @@ def test_fields_outside_the_program_leave_it_the_same(study3):
     other_stage = dataclasses.replace(stage, name="other", eta_num=0.5, eta_gest=0.25,
                                       iterations=stage.iterations * 2,
                                       schedule=((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
-                                      extra_sets_every_point=False, lengths=(50, 100),
-                                      refine=50, search_curves="all")
+                                      extra_sets_every_point=False,
+                                      search=LengthSearch((50, 100), refine=50))
     other = dataclasses.replace(
         study3, study=1, scale="paper", rate_scale=7.0, test_batches=3,
         network=dataclasses.replace(study3.network, conv_bias_init=-0.5,
@@ -75,7 +75,8 @@ def test_traced_activations_leave_them_out_of_the_program(study3):
 def test_run_values_are_each_runs_config_values(study3):
     """The traced values of n runs: the config's own, one row per run, in the dtypes
     the program is compiled for; a length search's lengths seed-major."""
-    stage = dataclasses.replace(study3.main, lengths=(100, 200), iterations=200)
+    stage = dataclasses.replace(study3.main, search=LengthSearch((100, 200)),
+                                iterations=200)
     v = programs.run_values(study3, stage, 4)
     assert v.etas.shape == (4, 2) and v.etas.dtype == np.float32
     np.testing.assert_array_equal(v.etas[1], np.float32([stage.eta_num * study3.rate_scale,

@@ -15,7 +15,7 @@ from jcount.engine import checkpoints, data, programs, training
 from jcount.engine import cache as cache_mod
 from jcount.studies import run
 
-from helpers import tiny
+from helpers import searching, tiny
 
 # the slow tier (an integration module): `pytest -m "not slow"` leaves it out
 pytestmark = pytest.mark.slow
@@ -329,7 +329,7 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
         return [4]
     monkeypatch.setattr(analysis, "refine_lengths", pick)
     cfg = tiny(lengths=(2, 6), main=6)
-    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, refine=2))
+    cfg = searching(cfg, refine=2)
     with pytest.raises(training.RunInterrupted):     # the coarse phase is 3 chunks, then 1 fine
         run.run_study(cfg, [0, 1], tmp_path / "a", progress=False, stop_after=4)
     ckpt, _ = run._run_dir_checkpoint(tmp_path / "a", cfg, [0, 1])
@@ -352,7 +352,7 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     assert np.isnan(m["main/accuracy"][4:, 3]).all() and (m["main/skills"][4:, 4:] == -1).all()
     assert summary["statistics"]["search"] == {"coarse": [2, 6], "refine": 2, "fine": [4]}
     # one length per program: the longest program's runs first, then the others in order
-    one = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, lengths_per_program=1))
+    one = searching(cfg, per_program=1)
     run.run_study(one, [0, 1], tmp_path / "b", progress=False)
     split = _metrics(tmp_path / "b")
     assert split["main/lengths"].tolist() == [6, 6, 2, 2, 4, 4]
@@ -363,7 +363,7 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
 
 
 def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_path):
-    """``search_curves = "chosen"``: each length evaluated at its end only, then the chosen
+    """``search.curves = "chosen"``: each length evaluated at its end only, then the chosen
     length trained again with its curves. Its runs equal the plain search's (every point,
     every set); the other length's equal it at its end and are NaN before; a kill in the
     second training of the chosen length resumes to the same metrics; the report and the
@@ -372,7 +372,7 @@ def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_pat
     plain = _metrics(study[0])
     chosen = analysis.choose_length(analysis.load_run(study[0]))
     cfg = tiny()
-    cfg = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, search_curves="chosen"))
+    cfg = searching(cfg, curves="chosen")
     with pytest.raises(training.RunInterrupted):    # the search is 2 chunks, then the chosen
         run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=3)
     ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])

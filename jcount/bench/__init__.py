@@ -184,7 +184,7 @@ def protocol_projection(many: int, iterations: int, evaluation_s: float) -> dict
     projected from measured rates: each stage's chunk timed at its own batch (the
     pre-trainings, the three studies' main trainings), times its seed-iterations (Study
     3: the coarse lengths' sum; its fine phase, at most 4 more lengths, not counted;
-    with ``search_curves = "chosen"`` the chosen length again, counted as the longest,
+    with ``search.curves = "chosen"`` the chosen length again, counted as the longest,
     the most it can be), plus one evaluation of ``many`` seeds (``evaluation_s``, one
     test set) per point and test set evaluated. Compiles, rendering and writing not
     counted."""
@@ -193,17 +193,15 @@ def protocol_projection(many: int, iterations: int, evaluation_s: float) -> dict
     work = [(s.name, pre, s, [s.iterations]) for s in pre.pretraining]
     for n in (1, 2, 3):
         cfg = studies.study_config(n, "paper")
-        work.append((f"study{n}", cfg, cfg.main, list(cfg.main.lengths) or
-                     [cfg.main.iterations]))
+        work.append((f"study{n}", cfg, cfg.main, list(cfg.main.run_lengths)))
     for name, cfg, stage, lengths in work:
-        short = dataclasses.replace(stage, iterations=iterations, lengths=(), refine=0,
-                                    lengths_per_program=0, search_curves="all")
+        short = dataclasses.replace(stage, iterations=iterations, search=None)
         # (the stage alone: the study's lengths need not be multiples of the chunk)
         timing = dataclasses.replace(cfg, eval_every=iterations, pretraining=(), main=short)
         rate = many * iterations / _time_chunk(timing, short, many, "local", repeats=3)[1]
         sets = lambda L: (3 * (L // cfg.eval_every + 1) if stage.extra_sets_every_point
                           else L // cfg.eval_every + 1 + 2)
-        if stage.search_curves == "chosen":            # the ends, then the chosen again
+        if stage.search and stage.search.curves == "chosen":            # the ends, then the chosen again
             again = max(lengths)
             seed_its = (sum(lengths) + again) * many
             evals = 3 * len(lengths) + sets(again)

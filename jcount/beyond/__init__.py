@@ -50,7 +50,7 @@ def wrong_after(cross: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def check_run(run: analysis.Run) -> None:
     """Before any compile: the run has one network per seed to analyse."""
-    if run.config.main.lengths:
+    if run.config.main.search:
         raise JcountError(
             f"{run.path} is a length search: it keeps no final networks (one per length "
             f"would be too many); run the study at one length, e.g. Study 3 at its "

@@ -8,11 +8,10 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from jcount.config import NetworkConfig
-from jcount.model.encoders.loop import loop_inputs, scan_loop
-from jcount.model.network import ACTIVATION_FNS, Params, Sequences, by_activation, hands_of
+from jcount.model.encoders.loop import closed_steps
+from jcount.model.network import Params, Sequences
 from jcount.scene import render
 
 
@@ -28,18 +27,6 @@ class Trace(NamedTuple):
 def trace(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
           seqs: Sequences, hidden4: bool = False) -> Trace:
     """The closed loop of ``seqs`` (the layouts' ball images ``balls`` [L, H, W]), as
-    evaluation runs it (``encoders.decisions``), with the hands and Hidden 4 kept."""
-    tg = seqs.targets
-    G, c, row0, pair0 = loop_inputs(params, net, scene, balls, seqs, "local", pairs=True)
-    g, nw = params["gesture"], params["number"]
-    act = by_activation(net.hidden4_activation, lambda a: ACTIVATION_FNS[a])
-
-    def emit(h, own, rows, seen):
-        said = jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32)
-        return (said, seen, own) + ((h,) if hidden4 else ())
-
-    out = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
-                    pair0, hands_of(tg), act, emit)
-    said, pointed, own = (a.T for a in out[:3])
-    h = jnp.swapaxes(out[3], 0, 1) if hidden4 else None
-    return Trace(said, pointed, own, tg.puppet_hand, h)
+    evaluation runs it (``encoders.loop.closed_steps``), with the hands and Hidden 4."""
+    said, pointed, own, h = closed_steps(params, net, scene, balls, seqs, hidden4)
+    return Trace(said, pointed, own, seqs.targets.puppet_hand, h)

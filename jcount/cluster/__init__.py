@@ -308,7 +308,7 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
             if name in ("fine", "chosen"):        # lengths the search chose as it went
                 bar.total += len(seeds) * sum(lengths)
                 bar.refresh()
-            groups = (length_programs(list(lengths), stage.lengths_per_program) if search
+            groups = (length_programs(list(lengths), stage.search.per_program) if search
                       else [()])
             results, jobs, where = {}, {}, {}
             for i, group in enumerate(groups):

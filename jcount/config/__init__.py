@@ -74,6 +74,32 @@ class NetworkConfig:
 
 
 @dataclass(frozen=True)
+class LengthSearch:
+    """Study 3's length search (architecture.md "The run"), a stage's ``[search]`` table.
+
+    Every run trains for its own length L (its schedule spans exactly L iterations) and
+    is evaluated up to L."""
+    # The coarse grid, increasing; the longest is the stage's ``iterations``.
+    lengths: tuple[int, ...]
+    # After the coarse grid, the lengths every ``refine`` iterations strictly between the
+    # two adjacent coarse lengths whose mean counting accuracy brackets the children's
+    # 70 % (next to the closest) are trained too. 0: the coarse grid alone.
+    refine: int = 0
+    # How many lengths one program trains (each seed at each: its runs' networks,
+    # optimizer states and test images are in memory together); the programs run one
+    # after another, the fine phase's too. 0: every length in one program.
+    per_program: int = 0
+    # Which lengths are evaluated through their training: "all" (every point of every
+    # length, as ``eval_every`` and ``extra_sets_every_point`` ask), or "chosen": each
+    # length is evaluated at its end only (every test set), then the chosen length
+    # (``analysis.choose_length``, over coarse and fine) is trained again, alone and from
+    # the same pre-trained networks, with its full curves; those runs replace its search
+    # runs (they train the same, bit for bit). Nothing the paper's analysis reads of a
+    # length other than the chosen one is lost but its curves.
+    curves: str = "all"
+
+
+@dataclass(frozen=True)
 class StageConfig:
     """One training session: the sub-batches it trains, its length and its rates.
 
@@ -89,28 +115,10 @@ class StageConfig:
     train_number: bool = True                 # False: gesture pre-training's mask
     schedule: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     extra_sets_every_point: bool = False      # close/far at every point, not only the last
-    # Study 3's length search: one run per length and seed, in one program. Each run
-    # trains for its own length L (its schedule spans exactly L iterations) and is
-    # evaluated up to L; ``iterations`` is then the longest. Empty: one run of
+    # Study 3's length search (``LengthSearch``, the stage's ``[search]`` table): one run
+    # per length and seed; ``iterations`` is then the longest. None: one run of
     # ``iterations`` per seed.
-    lengths: tuple[int, ...] = ()
-    # A coarse-then-fine length search (architecture.md "The run"): after ``lengths`` (the coarse
-    # grid), the lengths every ``refine`` iterations strictly between the two adjacent
-    # coarse lengths whose mean counting accuracy brackets the children's 70 % (next to
-    # the closest) are trained too. 0: the coarse grid alone.
-    refine: int = 0
-    # How many lengths one program trains (each seed at each: its runs' networks,
-    # optimizer states and test images are in memory together); the programs run one
-    # after another, the fine phase's too. 0: every length in one program.
-    lengths_per_program: int = 0
-    # Which lengths of a search are evaluated through their training: "all" (every point
-    # of every length, as ``eval_every`` and ``extra_sets_every_point`` ask), or "chosen":
-    # the search evaluates each length at its end only (every test set), then trains the
-    # chosen length (``analysis.choose_length``, over coarse and fine) again, alone and
-    # from the same pre-trained networks, with its full curves; those runs replace its
-    # search runs (they train the same, bit for bit). Nothing the paper's analysis reads
-    # of a length other than the chosen one is lost but its curves.
-    search_curves: str = "all"
+    search: LengthSearch | None = None
     # The puppet-incorrect condition in training (decisions.md "Beyond the paper"): each
     # sequence of the puppet's sub-batch is, with this probability, one whose puppet
     # skips a ball or points at one twice (``puppet.training_hands``); its words are
@@ -124,7 +132,7 @@ class StageConfig:
     @property
     def run_lengths(self) -> tuple[int, ...]:
         """The training length of each run per seed (one unless a length search)."""
-        return self.lengths or (self.iterations,)
+        return self.search.lengths if self.search else (self.iterations,)
 
 
 @dataclass(frozen=True)
@@ -175,7 +183,7 @@ class Config:
     def _keyed(self) -> dict:
         """The fields the digests see: those not at their value from before they
         existed (``BEFORE``), so every config's digest is what it was before."""
-        return _leave_out(self, lambda f, before, default: True)
+        return _leave_out(self, lambda f, before, default: True, flat=True)
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""
@@ -212,16 +220,31 @@ def _defaults(cls) -> dict:
             or f.default_factory is not dataclasses.MISSING}
 
 
-def _leave_out(cfg: "Config", when) -> dict:
+# A length search's fields as the digests name them: they were the stage's own before
+# they moved into its ``search`` table, and the digests still see them there.
+SEARCH_FIELDS = {"lengths": "lengths", "refine": "refine",
+                 "per_program": "lengths_per_program", "curves": "search_curves"}
+
+
+def _leave_out(cfg: "Config", when, flat: bool = False) -> dict:
     """``cfg`` as a dict without each field at its ``BEFORE`` value for which
-    ``when(field, before, default)`` holds."""
+    ``when(field, before, default)`` holds (a stage's ``search`` None left out).
+    ``flat``: a stage's ``search`` fields as its own, named as ``SEARCH_FIELDS`` says."""
     d = dataclasses.asdict(cfg)
+    stages = list(d["pretraining"]) + ([d["main"]] if d["main"] else [])
+    for s in stages:
+        search = s.pop("search")
+        if flat:
+            before = BEFORE["stage"]
+            s.update({old: before[old] for old in SEARCH_FIELDS.values()})
+            s.update({SEARCH_FIELDS[f]: v for f, v in (search or {}).items()})
+        elif search is not None:
+            s["search"] = search
     parts = [("config", d, _defaults(Config)), ("network", d["network"], _defaults(NetworkConfig))]
-    parts += [("stage", s, _defaults(StageConfig))
-              for s in list(d["pretraining"]) + ([d["main"]] if d["main"] else [])]
+    parts += [("stage", s, _defaults(StageConfig)) for s in stages]
     for part, fields, defaults in parts:
         for f, before in BEFORE[part].items():
-            if fields[f] == before and when(f, before, defaults[f]):
+            if f in fields and fields[f] == before and when(f, before, defaults.get(f)):
                 del fields[f]
     return d
 
@@ -240,6 +263,8 @@ def _toml_value(v) -> str:
         return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {v!r} to TOML")
 
 
@@ -258,18 +283,45 @@ def to_toml(cfg: Config) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _search_from_dict(where: str, d) -> LengthSearch | None:
+    """A stage's ``search`` table; one without lengths and every other field at its
+    default (``{}`` or ``lengths = []``, as a study file that extends a search writes)
+    is no search."""
+    if not isinstance(d, dict):
+        fail(where, f"must be a table (lengths, refine, per_program, curves), got {d!r}")
+    unknown = sorted(set(d) - set(SEARCH_FIELDS))
+    if unknown:
+        fail(where, f"unknown field(s) {unknown}; known: {', '.join(SEARCH_FIELDS)}")
+    d = dict(d)
+    if isinstance(d.get("lengths"), list):
+        d["lengths"] = tuple(d["lengths"])
+    defaults = _defaults(LengthSearch)
+    if not d.get("lengths") and all(d[f] == defaults[f] for f in d if f != "lengths"):
+        return None
+    try:
+        return LengthSearch(**d)
+    except TypeError as e:
+        fail(where, str(e))
+
+
 def _stage_from_dict(where: str, d: dict) -> StageConfig:
+    """A stage from its table. A search's fields written as the stage's own (every
+    config file from before the ``search`` table: ``lengths``, ``refine``,
+    ``lengths_per_program``, ``search_curves``) read into its ``search``."""
+    d = dict(d)
+    flat = {f: d.pop(old) for f, old in SEARCH_FIELDS.items() if old in d}
+    if flat and "search" in d:
+        fail(where, f"a length search is its [search] table: {sorted(flat)} beside it")
     known = {f.name for f in dataclasses.fields(StageConfig)}
     unknown = sorted(set(d) - known)
     if unknown:
         fail(where, f"unknown field(s) {unknown}")
-    d = dict(d)
     if "skills" in d:
         d["skills"] = tuple(d["skills"])
     if d.get("schedule") is not None:
         d["schedule"] = tuple(tuple(p) for p in d["schedule"])
-    if isinstance(d.get("lengths"), list):
-        d["lengths"] = tuple(d["lengths"])
+    if flat or "search" in d:
+        d["search"] = _search_from_dict(f"{where}.search", d.pop("search", flat))
     try:
         return StageConfig(**d)
     except TypeError as e:

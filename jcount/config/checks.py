@@ -102,41 +102,44 @@ def _check_stage(where: str, stage, eval_every: int) -> None:
     if stage.puppet_errors and "puppet" not in stage.skills and stage.schedule is None:
         fail(f"{where}.puppet_errors", "makes the puppet err: the stage trains no puppet "
                                         "sequences (skills or a schedule)")
-    if not isinstance(stage.lengths, tuple):
-        fail(f"{where}.lengths", f"must be a list of iteration counts, got {stage.lengths!r}")
-    if stage.lengths:
-        if stage.schedule is None:
-            fail(f"{where}.lengths", "a length search needs a schedule (Study 3)")
-        for length in stage.lengths:
-            _check_int(f"{where}.lengths", length, 1, 10_000_000)
-            if length % eval_every:
-                fail(f"{where}.lengths", f"every length must be a multiple of eval_every "
-                                          f"({eval_every}), got {length}")
-        if list(stage.lengths) != sorted(set(stage.lengths)):
-            fail(f"{where}.lengths", f"must be distinct and increasing, got "
-                                      f"{list(stage.lengths)}")
-        if stage.lengths[-1] != stage.iterations:
-            fail(f"{where}.lengths", f"the longest length ({stage.lengths[-1]}) must equal "
-                                      f"iterations ({stage.iterations})")
-    _check_int(f"{where}.lengths_per_program", stage.lengths_per_program, 0, 10_000)
-    if stage.lengths_per_program and not stage.lengths:
-        fail(f"{where}.lengths_per_program", "splits a length search: needs lengths")
-    _check_int(f"{where}.refine", stage.refine, 0, 10_000_000)
-    if stage.refine:
-        if len(stage.lengths) < 2:
+    if stage.search is not None:
+        _check_search(f"{where}.search", stage, eval_every)
+
+
+def _check_search(where: str, stage, eval_every: int) -> None:
+    search = stage.search
+    if not isinstance(search.lengths, tuple):
+        fail(f"{where}.lengths", f"must be a list of iteration counts, got {search.lengths!r}")
+    if not search.lengths:
+        fail(f"{where}.lengths", "a length search needs lengths")
+    if stage.schedule is None:
+        fail(f"{where}.lengths", "a length search needs a schedule (Study 3)")
+    for length in search.lengths:
+        _check_int(f"{where}.lengths", length, 1, 10_000_000)
+        if length % eval_every:
+            fail(f"{where}.lengths", f"every length must be a multiple of eval_every "
+                                      f"({eval_every}), got {length}")
+    if list(search.lengths) != sorted(set(search.lengths)):
+        fail(f"{where}.lengths", f"must be distinct and increasing, got "
+                                  f"{list(search.lengths)}")
+    if search.lengths[-1] != stage.iterations:
+        fail(f"{where}.lengths", f"the longest length ({search.lengths[-1]}) must equal "
+                                  f"iterations ({stage.iterations})")
+    _check_int(f"{where}.per_program", search.per_program, 0, 10_000)
+    _check_int(f"{where}.refine", search.refine, 0, 10_000_000)
+    if search.refine:
+        if len(search.lengths) < 2:
             fail(f"{where}.refine", "refines a length search: needs at least two lengths")
-        if stage.refine % eval_every:
+        if search.refine % eval_every:
             fail(f"{where}.refine", f"must be a multiple of eval_every ({eval_every}), "
-                                     f"got {stage.refine}")
-        gap = min(b - a for a, b in zip(stage.lengths, stage.lengths[1:]))
-        if stage.refine >= gap:
+                                     f"got {search.refine}")
+        gap = min(b - a for a, b in zip(search.lengths, search.lengths[1:]))
+        if search.refine >= gap:
             fail(f"{where}.refine", f"must be finer than the coarse lengths' smallest gap "
-                                     f"({gap}), got {stage.refine}")
-    if stage.search_curves not in SEARCH_CURVES:
-        fail(f"{where}.search_curves", f"must be one of {list(SEARCH_CURVES)}, got "
-                                        f"{stage.search_curves!r}")
-    if stage.search_curves != "all" and not stage.lengths:
-        fail(f"{where}.search_curves", "chooses the curves of a length search: needs lengths")
+                                     f"({gap}), got {search.refine}")
+    if search.curves not in SEARCH_CURVES:
+        fail(f"{where}.curves", f"must be one of {list(SEARCH_CURVES)}, got "
+                                 f"{search.curves!r}")
 
 
 def validate(cfg) -> None:

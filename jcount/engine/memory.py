@@ -57,8 +57,8 @@ def check_study_memory(cfg: Config, seeds, limit: int | None = None) -> None:
     limit = available_bytes() if limit is None else limit
     stage = cfg.main
     per_seed = 1
-    if stage is not None and stage.lengths:
-        per_seed = stage.lengths_per_program or len(stage.lengths)
+    if stage is not None and stage.search:
+        per_seed = stage.search.per_program or len(stage.search.lengths)
     need = estimated_bytes(cfg, len(seeds) * per_seed)
     if need > limit:
         runs = f" x {per_seed} lengths" if per_seed > 1 else ""

@@ -109,13 +109,13 @@ def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
     every point if the stage asks, else at each run's last point. A search that keeps
-    the chosen length's curves alone (``search_curves = "chosen"``) evaluates each run
+    the chosen length's curves alone (``search.curves = "chosen"``) evaluates each run
     at its last point only, every set. ``images``: the stage's rendered test sets,
     filled as each is first needed."""
     it = point * eval_every
     active = it <= m["lengths"]
     last = it == m["lengths"]
-    ends_only = stage.search_curves == "chosen"
+    ends_only = stage.search is not None and stage.search.curves == "chosen"
     for ti, name in enumerate(TEST_SETS):
         every = not ends_only and (ti == 0 or stage.extra_sets_every_point)
         mask = active if every else last

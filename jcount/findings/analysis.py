@@ -141,7 +141,7 @@ class Run:
     def has_curves(self, length: int) -> bool:
         """Whether the runs of ``length`` were evaluated before their end (not so a
         length of a search that keeps the chosen length's curves alone:
-        ``search_curves``)."""
+        ``search.curves``)."""
         before = self.main["iterations"] < length
         return bool(np.isfinite(self.main["accuracy"][self.runs_of(length)][:, before, 0])
                     .any())
@@ -344,10 +344,10 @@ def study_statistics(run: Run) -> dict:
     lengths = run.lengths
     chosen = choose_length(run) if len(lengths) > 1 else lengths[0]
     main = run.config.main
-    coarse = list(main.lengths) or [main.iterations]
+    coarse = list(main.run_lengths)
     return {"study": run.config.study, "seeds": len(run.runs_of(lengths[0])),
             "lengths": lengths, "chosen_length": chosen,
-            "search": {"coarse": coarse, "refine": main.refine,
+            "search": {"coarse": coarse, "refine": main.search.refine if main.search else 0,
                        "fine": [L for L in lengths if L not in coarse]},
             "mean_counting_by_length": {str(L): round(mean_counting(run, L), 4)
                                         for L in lengths},

@@ -131,7 +131,7 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     step = "final_number_step" in at
     per_step = lambda s: ([_pct(at["final_number_step"][s]["mean"]),
                            _pct(at["final_gesture_step"][s]["mean"])] if step else [])
-    curves = "middle" in at        # else evaluated at its end only (``search_curves``)
+    curves = "middle" in at        # else evaluated at its end only (``search.curves``)
     middle = lambda s: ([f"{_pct(at['middle'][s]['mean'])} ± {_pct(at['middle'][s]['ci95'])}"]
                         if curves else [])
     rows = [[LABELS[s], *middle(s),
@@ -155,7 +155,7 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
         lines += markdown_table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)"], rows)
     else:
         lines += ["", f"(L = {L} was evaluated at its end only: the search keeps the chosen "
-                      f"length's curves alone, `search_curves = \"chosen\"`.)"]
+                      f"length's curves alone, `search.curves = \"chosen\"`.)"]
     a = at["anova"]
     lines += ["", "### Statistics", ""]
     rows = [["one-way ANOVA over skills 4-6",
@@ -198,7 +198,7 @@ def _beyond_links(run: Run) -> list[str]:
     chosen length, ``study3_chosen``) and to its robustness report, where they are
     beside it (``results/beyond/``, ``results/robustness/``)."""
     base = run.path.parent
-    names = [run.path.name] + (["study3_chosen"] if run.config.main.lengths else [])
+    names = [run.path.name] + (["study3_chosen"] if run.config.main.search else [])
     links = [f"- [{base.name}/beyond/{n}](../beyond/{n}/report.md): the puppet-incorrect "
              f"condition, the anatomy of errors, Hidden 4 (`jcount beyond`)"
              for n in names if (base / "beyond" / n / "report.md").exists()]
@@ -269,8 +269,8 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
                 if search["refine"] else "no fine phase")
         again = (" Each length was evaluated at its end only; the chosen one was then "
                  "trained again, alone, from the same pre-trained networks, with its curves "
-                 "(`search_curves = \"chosen\"`: it trains the same, bit for bit)."
-                 if cfg.main.search_curves == "chosen" else "")
+                 "(`search.curves = \"chosen\"`: it trains the same, bit for bit)."
+                 if cfg.main.search and cfg.main.search.curves == "chosen" else "")
         lines += ["", f"The search: coarse {search['coarse']}; {fine}. The chosen L is the "
                       f"one of all these closest to the children's "
                       f"{_pct(reference.CHILDREN_MEAN)}.{again}"]

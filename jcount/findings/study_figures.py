@@ -72,7 +72,7 @@ def figures(run: Run, st: dict, out: Path) -> list[str]:
 
     for L in st["lengths"]:
         at = st["by_length"][str(L)]
-        if "middle" not in at:         # evaluated at its end only (``search_curves``)
+        if "middle" not in at:         # evaluated at its end only (``search.curves``)
             continue
         fig, axes = plt.subplots(1, 4, figsize=(17, 3.8),
                                  gridspec_kw={"width_ratios": [2.2, 1, 1, 2.2]})

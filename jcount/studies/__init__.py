@@ -4,7 +4,8 @@ the TOML files beside this module, at the paper's scale or a quick one.
 A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), an optional
 ``description``, the ``[main]`` training stage (the fields of ``StageConfig``), optionally
 ``[network]`` and top-level ``Config`` fields, and ``[quick]``: the quick scale's
-iteration counts (``main``, and ``lengths`` and ``refine`` for a length search). ``pretraining.toml``
+iteration counts (``main``, and ``lengths`` and ``refine`` of a length search's
+``[main.search]``). ``pretraining.toml``
 holds the two pre-training sessions every study shares. ``jcount study FILE.toml`` runs a
 study file of your own, or a whole config (with its ``[[pretraining]]`` stages, as a
 sweep's ``best.toml`` holds), used as it is, at its own scale.
@@ -138,10 +139,9 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
     cfg = build("paper", main)
     if check_scale(scale) == "quick":
         main["iterations"] = quick.get("main", main.get("iterations"))
-        if "lengths" in main:
-            main["lengths"] = quick.get("lengths", main["lengths"])
-        if "refine" in main:
-            main["refine"] = quick.get("refine", main["refine"])
+        if isinstance(main.get("search"), dict) and main["search"].get("lengths"):
+            main["search"] = {**main["search"], **{f: quick[f] for f in ("lengths", "refine")
+                                                   if f in quick}}
         cfg = build("quick", main)
     return dataclasses.replace(cfg, **overrides) if overrides else cfg
 
@@ -154,11 +154,14 @@ def scale_changes(study, scale: str) -> list[str]:
         return []
     paper, cfg = study_config(study, "paper"), study_config(study, scale)
     lines = []
+    fmt = lambda v: str(list(v)) if isinstance(v, tuple) else str(v)
     for a, b in zip(paper.stages, cfg.stages):
-        for f in ("iterations", "lengths", "refine"):
-            if getattr(a, f) != getattr(b, f):
-                old, new = getattr(a, f), getattr(b, f)
-                fmt = lambda v: str(list(v)) if isinstance(v, tuple) else str(v)
+        pairs = [("iterations", a, b)] + ([("search.lengths", a.search, b.search),
+                                           ("search.refine", a.search, b.search)]
+                                          if a.search and b.search else [])
+        for f, x, y in pairs:
+            old, new = getattr(x, f.split(".")[-1]), getattr(y, f.split(".")[-1])
+            if old != new:
                 lines.append(f"{a.name}.{f} {fmt(old)} -> {fmt(new)}")
     if paper.test_batches != cfg.test_batches:
         lines.append(f"test_batches {paper.test_batches} -> {cfg.test_batches}")

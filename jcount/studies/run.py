@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import JcountError
-from jcount.config import Config, StageConfig
+from jcount.config import Config, LengthSearch, StageConfig
 from jcount.engine.cache import digest_of, cache_dir, keep_final, pretrain
 from jcount.engine.checkpoints import Checkpoint, read_checkpoint
 from jcount.engine.memory import check_study_memory
@@ -174,7 +174,7 @@ def train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
         params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
     params, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
                                  ckpt_path=ckpt_path, digest=digest, resume=ckpt, **kw)
-    if not stage.lengths:       # one run per seed: keep its final network (jcount.cache)
+    if not stage.search:        # one run per seed: keep its final network (jcount.cache)
         keep_final(cfg, seeds, params)
     return metrics[stage.name]
 
@@ -196,16 +196,16 @@ def length_programs(lengths, per_program: int) -> list[tuple[int, ...]]:
 def search_in_programs(stage: StageConfig) -> bool:
     """Whether ``stage`` is a length search run program by program (``_length_search``):
     split, refined or with its chosen length trained again; else one program."""
-    return bool(stage.refine or stage.lengths_per_program or stage.search_curves != "all")
+    search = stage.search
+    return bool(search and (search.refine or search.per_program or search.curves != "all"))
 
 
 def program_stage(stage: StageConfig, lengths, curves: str | None = None) -> StageConfig:
     """The main stage of one program of a length search: ``lengths`` (each seed at
-    each), as long as the longest. ``curves``: its ``search_curves`` in place of the
+    each), as long as the longest. ``curves``: its ``search.curves`` in place of the
     search's ("all" for the chosen length's second training)."""
-    return dataclasses.replace(stage, lengths=tuple(lengths), iterations=lengths[-1],
-                               refine=0, lengths_per_program=0,
-                               search_curves=curves or stage.search_curves)
+    search = LengthSearch(tuple(lengths), curves=curves or stage.search.curves)
+    return dataclasses.replace(stage, search=search, iterations=lengths[-1])
 
 
 def search_run(cfg: Config, seeds, main: dict[str, np.ndarray]) -> analysis.Run:
@@ -218,17 +218,17 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
                    done: list, clock: dict | None = None,
                    curves: str | None = None) -> dict[str, np.ndarray]:
     """The main training's runs of ``lengths`` (every seed at each), as programs of
-    ``main.lengths_per_program`` lengths run one after another (memory: a program holds
+    ``main.search.per_program`` lengths run one after another (memory: a program holds
     its runs' networks, optimizer states and test images). Each program's metrics are
     kept (``part-PHASE<i>.npz`` beside the checkpoint) when it ends, so a kill loses at
     most the program it was in; a resume skips the kept ones. ``done[0]``: chunks run so
     far in this call (``stop_after`` counts over all programs). ``curves``: the
-    programs' ``search_curves`` (``program_stage``)."""
+    programs' ``search.curves`` (``program_stage``)."""
     stage = cfg.main
     folder = ckpt_path.parent
     count = lambda n: done.__setitem__(0, done[0] + 1)
     parts = []
-    for i, group in enumerate(length_programs(list(lengths), stage.lengths_per_program)):
+    for i, group in enumerate(length_programs(list(lengths), stage.search.per_program)):
         part = folder / f"part-{phase}{i}.npz"
         if resume and part.exists():
             parts.append(load_npz(part, "kept length-search metrics",
@@ -253,10 +253,10 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
 def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
                    resume: bool, progress: bool, stop_after: int | None,
                    clock: dict | None = None):
-    """A length search in programs of ``lengths_per_program`` lengths, coarse then fine
-    where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
+    """A length search (``main.search``) in programs of ``per_program`` lengths, coarse
+    then fine where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
     coarse means; they train from the same pre-trained networks, on the same training and
-    test sets, as they would inside one program), then, with ``search_curves =
+    test sets, as they would inside one program), then, with ``curves =
     "chosen"``, the chosen length again with its curves. Returns the main stage's metrics
     of every run (``merge_parts``; the chosen length's runs replaced: ``replace_runs``)."""
     if not resume:
@@ -275,22 +275,22 @@ def length_search(cfg: Config, seeds, train, *, progress: bool = True) -> dict:
     ``jcount.cluster``): ``train(phase, lengths, curves=None)`` trains every seed at each
     of ``lengths`` and returns their main-stage metrics. The coarse lengths, then, where
     ``refine`` is set, the fine ones (``analysis.refine_lengths``, from the coarse means),
-    then, with ``search_curves = "chosen"``, the chosen length again with its curves.
+    then, with ``curves = "chosen"``, the chosen length again with its curves.
     Returns the metrics of every run (``merge_parts``; the chosen length's runs
     replaced: ``replace_runs``)."""
-    stage = cfg.main
-    main = train("coarse", stage.lengths)
-    if stage.refine:
+    search = cfg.main.search
+    main = train("coarse", search.lengths)
+    if search.refine:
         searched = search_run(cfg, seeds, main)
         fine = analysis.refine_lengths({L: analysis.mean_counting(searched, L)
-                                        for L in searched.lengths}, stage.refine)
+                                        for L in searched.lengths}, search.refine)
         if progress:
             what = fine if fine else "none (no neighbour of the closest brackets 70 %)"
-            print(f"length search: coarse {list(stage.lengths)}, fine {what}",
+            print(f"length search: coarse {list(search.lengths)}, fine {what}",
                   file=sys.stderr)
         if fine:
             main = merge_parts([main, train("fine", fine)])
-    if stage.search_curves == "chosen":
+    if search.curves == "chosen":
         L = analysis.choose_length(search_run(cfg, seeds, main))
         if progress:
             print(f"length search: chosen L = {L}; training it again with its curves",

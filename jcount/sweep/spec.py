@@ -204,8 +204,8 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
     if scale not in SCALES:
         _fail(where, f"scale must be one of {', '.join(SCALES)}, got {scale!r}")
     base = _base_config(where, data["base"], scale, path)
-    if base.main is not None and base.main.lengths:
-        _fail(where, "the base has a length search (main.lengths); a sweep point trains "
+    if base.main is not None and base.main.search:
+        _fail(where, "the base has a length search (main.search); a sweep point trains "
                      "one length: put main.iterations on an axis instead")
 
     seeds = data.get("seeds", 2)

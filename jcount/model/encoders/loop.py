@@ -1,6 +1,6 @@
 """The fast encoders' recurrence (architecture.md "Performance"): the closed loop over a table
 of every frame's input to Hidden 4, with its backward pass written out; and
-``decisions``, the evaluation's loop."""
+``closed_steps``, the evaluation's loop."""
 from __future__ import annotations
 
 import functools
@@ -120,21 +120,32 @@ def fast_unroll(params, net, scene, balls, seqs, encoder, hands: Hands, pairs: b
     return Outputs(logits, gesture, own.T)
 
 
-def decisions(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
-              seqs: Sequences) -> tuple[jax.Array, jax.Array]:
-    """What the network says and where it points at each step, for evaluation (no
-    gradients): (argmax number word [B, 15], posture nearest the gesture output [B, 15]).
-
-    The local path's closed loop, keeping only these two per step: the loop already
-    finds the nearest posture (it draws that hand next), and no [15, B, h4] history is
-    stored."""
+def closed_steps(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
+                 seqs: Sequences, hidden4: bool = False):
+    """The evaluation's closed loop (the local path, no gradients), per step of each
+    sequence [B, 15]: the argmax number word, the posture nearest the gesture output
+    (the loop already finds it: it draws that hand next), the own hand drawn in the
+    step's image, and, if ``hidden4``, Hidden 4 [B, 15, h4] (else None: no [15, B, h4]
+    history is kept)."""
     tg = seqs.targets
     G, c, row0, pair0 = loop_inputs(params, net, scene, balls, seqs, "local", pairs=True)
     g, nw = params["gesture"], params["number"]
     act = by_activation(net.hidden4_activation, lambda a: ACTIVATION_FNS[a])
 
     def emit(h, own, rows, seen):
-        return jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32), seen
-    said, pointed = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures,
-                              row0, pair0, hands_of(tg), act, emit)
-    return said.T, pointed.T
+        said = jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32)
+        return (said, seen, own) + ((h,) if hidden4 else ())
+
+    out = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
+                    pair0, hands_of(tg), act, emit)
+    said, pointed, own = (a.T for a in out[:3])
+    return said, pointed, own, (jnp.swapaxes(out[3], 0, 1) if hidden4 else None)
+
+
+def decisions(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
+              seqs: Sequences) -> tuple[jax.Array, jax.Array]:
+    """What the network says and where it points at each step, for evaluation:
+    (argmax number word [B, 15], posture nearest the gesture output [B, 15]), of
+    ``closed_steps``."""
+    said, pointed, _, _ = closed_steps(params, net, scene, balls, seqs)
+    return said, pointed
