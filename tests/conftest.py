@@ -1,13 +1,29 @@
 """Fixtures shared by the test modules; the process-wide settings jcount is measured with
 (``jcount.configure()``), before any test computes."""
+import atexit
 import os
+import shutil
+import tempfile
 
+import jax
 import pytest
 
 import jcount
 from jcount.scene import render
 
 jcount.configure()
+# Each program compiles once per test session: a program that another test (or a Ray
+# worker of this session's cluster, which inherits the variable) compiled already is
+# read back from this folder instead, the same executable. The folder is the session's
+# own, so no session reads another's programs.
+_PROGRAMS = tempfile.mkdtemp(prefix="jcount-test-programs-")
+atexit.register(shutil.rmtree, _PROGRAMS, ignore_errors=True)
+os.environ.update(JAX_COMPILATION_CACHE_DIR=_PROGRAMS,
+                  JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0.5",
+                  JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="-1")
+jax.config.update("jax_compilation_cache_dir", _PROGRAMS)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # Checkpoint after every chunk, as the kills of the resume tests expect (a run's default
 # is every 5 minutes: training.CHECKPOINT_EVERY_S); Ray workers started here inherit it.
 os.environ["JCOUNT_CHECKPOINT_EVERY_S"] = "0"

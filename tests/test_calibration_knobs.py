@@ -23,7 +23,9 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     seqs = learning.sequences(batch)
     params = _lively(network.init_params(jax.random.key(3), SMALL))
     balls = learning.ball_images(scene, batch.layouts)
-    out = encoders.unroll(params, SMALL, scene, balls, seqs, feedback="teacher")
+    unroll = jax.jit(lambda p, fb: encoders.unroll(p, SMALL, scene, balls, seqs, feedback=fb),
+                     static_argnums=1)
+    out = unroll(params, "teacher")
     tg = seqs.targets
     hand, gesture = np.asarray(out.hand), np.asarray(tg.gesture)
     assert np.all(hand[:, 0] == render.NO_HAND)
@@ -36,7 +38,7 @@ def test_teacher_forcing_shows_the_last_targets_hand(scene):
     cols = np.flatnonzero(np.asarray(batch.layouts.columns[3]) >= 0)
     assert hand[i].tolist() == [11, *cols.tolist(), *[11] * (14 - len(cols))]
     # closed feedback draws another hand for this network
-    closed = encoders.unroll(params, SMALL, scene, balls, seqs)
+    closed = unroll(params, "closed")
     assert not np.array_equal(np.asarray(closed.hand), hand)
 
 
@@ -63,6 +65,17 @@ def test_teacher_forced_fast_paths_refuse_a_pointing_puppet(scene, monkeypatch):
     assert both.any()
 
 
+_ONCE = {}
+
+
+def _once(key, compute):
+    """``compute()`` the first time ``key`` is asked for: the plain path's gradients,
+    which both fast paths' comparisons read (the slow compile, once)."""
+    if key not in _ONCE:
+        _ONCE[key] = compute()
+    return _ONCE[key]
+
+
 @pytest.mark.parametrize("path", ["local", "variants"])
 def test_teacher_forced_fast_paths_equal_plain(scene, path):
     params = _lively(network.init_params(jax.random.key(5), SMALL))
@@ -74,7 +87,8 @@ def test_teacher_forced_fast_paths_equal_plain(scene, path):
             return ls.number + 2.0 * ls.gesture, (ls, out)
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
-    (g_fast, (l_fast, o_fast)), (g_plain, (l_plain, o_plain)) = grads(path), grads("plain")
+    (g_fast, (l_fast, o_fast)) = grads(path)
+    (g_plain, (l_plain, o_plain)) = _once(("teacher", "plain"), lambda: grads("plain"))
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
@@ -94,8 +108,10 @@ def test_mix_shows_each_sequence_its_own_feedback(scene):
     balls = learning.ball_images(scene, batch.layouts)
     n = seqs.layout.shape[0]
     closed = jnp.arange(n) % 3 == 0
-    run = lambda fb, c=None: np.asarray(encoders.unroll(params, SMALL, scene, balls, seqs,
-                                                        feedback=fb, closed=c).hand)
+    unroll = jax.jit(lambda c, fb: encoders.unroll(params, SMALL, scene, balls, seqs,
+                                                   feedback=fb, closed=c).hand,
+                     static_argnums=1)
+    run = lambda fb, c=None: np.asarray(unroll(c, fb))
     teacher, loop, mix = run("teacher"), run("closed"), run("mix", closed)
     c = np.asarray(closed)
     np.testing.assert_array_equal(mix[c], loop[c])
@@ -122,7 +138,8 @@ def test_mixed_fast_paths_equal_plain(scene, path):
             return ls.number + 2.0 * ls.gesture, (ls, out)
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
-    (g_fast, (l_fast, o_fast)), (g_plain, (l_plain, o_plain)) = grads(path), grads("plain")
+    (g_fast, (l_fast, o_fast)) = grads(path)
+    (g_plain, (l_plain, o_plain)) = _once(("mix", "plain"), lambda: grads("plain"))
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
     for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_plain)):
@@ -188,7 +205,8 @@ def test_adam_steps_by_hand(scene):
     rates = {"number": 0.01, "gesture": 0.003}
     etas = jnp.asarray([rates["number"], rates["gesture"]], jnp.float32)
     step = jax.jit(lambda p, s, b: learning.train_step(
-        p, s, SMALL, scene, b, etas, learning.Step(optimizer="adam", feedback="teacher")))
+        p, s, SMALL, scene, b, etas, learning.Step(optimizer="adam", feedback="teacher",
+                                                   encoder="plain")))
     f32 = lambda c: float(np.float32(c))
     b1, b2, eps = (f32(c) for c in optim.ADAM)
     c1_, c2_ = f32(1 - optim.ADAM[0]), f32(1 - optim.ADAM[1])
@@ -199,7 +217,8 @@ def test_adam_steps_by_hand(scene):
         new, new_state, _ = step(p, state, batch)
         assert int(new_state["step"]) == t
         cancel = b1 ** t / (1 - b1 ** t) + b2 ** t / (2 * (1 - b2 ** t))
-        loss = lambda q, i: learning.losses(q, SMALL, scene, batch, feedback="teacher")[0][i]
+        loss = lambda q, i: learning.losses(q, SMALL, scene, batch, encoder="plain",
+                                            feedback="teacher")[0][i]
         grads = {name: jax.jit(jax.grad(loss), static_argnums=1)(p, i)
                  for i, name in enumerate(("number", "gesture"))}
         want, size = f64(p), [np.abs(a) for a in f64(p)]
@@ -228,7 +247,8 @@ def test_adam_in_gesture_pretraining_leaves_the_number_layer(scene):
     state = learning.init_opt_state(params, learning.Step(optimizer="adam"))
     new, state, _ = learning.train_step(params, state, SMALL, scene, _batch(skills=(0, 1)),
                                         jnp.asarray([0.0, 0.004]),
-                                        learning.Step(train_number=False, optimizer="adam"))
+                                        learning.Step(train_number=False, optimizer="adam",
+                                                      encoder="plain"))
     assert np.asarray(new["number"]["w"]).tobytes() == \
         np.asarray(params["number"]["w"]).tobytes()
     assert not np.array_equal(new["hidden3"]["w"], params["hidden3"]["w"])
@@ -236,17 +256,20 @@ def test_adam_in_gesture_pretraining_leaves_the_number_layer(scene):
 
 def test_sgd_momentum_is_the_velocity_of_the_two_rate_step(scene):
     """v1 = s(p0), p1 = p0 - v1; v2 = mu v1 + s(p1), p2 = p1 - v2, with s the plain SGD
-    step at a point."""
+    step at a point. (Through the plain encoder: the optimizer's algebra is the same
+    whatever computes the gradients, and it compiles in a fifth of the local path's
+    time.)"""
     params = _lively(network.init_params(jax.random.key(2), SMALL))
     etas = jnp.asarray([0.01, 0.003], jnp.float32)
     batches = [_batch(key=2, skills=(2, 3)), _batch(key=4, skills=(1, 4))]
-    plain = lambda p, b: jax.tree.map(lambda a, c: a - c, p,
-                                      learning.sgd_step(p, SMALL, scene, b, etas)[0])
-    state = learning.init_opt_state(params, learning.Step(momentum=0.9))
-    p1, state, _ = learning.train_step(params, state, SMALL, scene, batches[0], etas,
-                                       learning.Step(momentum=0.9))
-    p2, state, _ = learning.train_step(p1, state, SMALL, scene, batches[1], etas,
-                                       learning.Step(momentum=0.9))
+    sgd, momentum = learning.Step(encoder="plain"), learning.Step(encoder="plain", momentum=0.9)
+    plain = jax.jit(lambda p, b: jax.tree.map(lambda a, c: a - c, p, learning.sgd_step(
+        p, SMALL, scene, b, etas, sgd)[0]))
+    step = jax.jit(lambda p, st, b: learning.train_step(p, st, SMALL, scene, b, etas,
+                                                        momentum))
+    state = learning.init_opt_state(params, momentum)
+    p1, state, _ = step(params, state, batches[0])
+    p2, state, _ = step(p1, state, batches[1])
     v1 = plain(params, batches[0])
     v2 = jax.tree.map(lambda a, b: 0.9 * a + b, v1, plain(p1, batches[1]))
     for got, want in ((p1, jax.tree.map(lambda a, v: a - v, params, v1)),

@@ -37,13 +37,13 @@ def test_zero_network_losses_by_hand(scene):
     sigmoid(0) = 0.5, so CE = 15 log 11 per sequence and SSE = sum (0.5 - target)^2."""
     params = jax.tree.map(jnp.zeros_like, network.init_params(jax.random.key(0), SMALL))
     batch = _batch()
-    ls, out = learning.losses(params, SMALL, scene, batch, "sum")
+    ls, out = learning.losses(params, SMALL, scene, batch, "sum", "plain")
     seqs = learning.sequences(batch)
     n_seq = 60
     np.testing.assert_allclose(ls.number, n_seq * N_STEPS * np.log(11), rtol=1e-6)
     goal = np.asarray(scene.gestures)[np.asarray(seqs.targets.gesture)]      # [60, 15, 7]
     np.testing.assert_allclose(ls.gesture, np.sum((0.5 - goal) ** 2), rtol=1e-5)
-    mean, _ = learning.losses(params, SMALL, scene, batch, "mean")
+    mean, _ = learning.losses(params, SMALL, scene, batch, "mean", "plain")
     np.testing.assert_allclose(mean.number, ls.number / n_seq, rtol=1e-6)
     np.testing.assert_allclose(mean.gesture, ls.gesture / n_seq, rtol=1e-6)
     # gesture 0.5 everywhere is nearest one fixed posture, so the hand is that one from t=1
@@ -149,7 +149,7 @@ def test_local_path_with_line_and_hand_overlapping(scene):
     _, _, joint = local.variant_boxes(net)
     assert joint, "this config must exercise the joint correction"
     params = network.init_params(jax.random.key(1), net)
-    balls = learning.ball_images(scene, _batch().layouts)
+    balls = learning.ball_images(scene, _batch(n_layouts=2).layouts)
     encode = jax.jit(local.encode_variants, static_argnums=(1, 4), static_argnames="pairs")
     fast = encode(params, net, scene, balls, "local", pairs=True)
     full = encode(params, net, scene, balls, "variants", pairs=True)
@@ -167,7 +167,7 @@ def test_gradients_match_finite_differences(scene):
         p32["conv"] = dict(p32["conv"], b=jnp.full_like(p32["conv"]["b"], 0.05))
         params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), p32)
         sc = render.Scene(*(jnp.asarray(a, jnp.float64) for a in scene))
-        batch = _batch(key=4, skills=(1, 3, 5))
+        batch = _batch(key=4, skills=(1, 3, 5), n_layouts=3)
 
         @jax.jit
         def loss(p):
@@ -201,15 +201,16 @@ def test_gesture_pretraining_mask_leaves_number_layer_bitwise(scene):
     params = _lively(network.init_params(jax.random.key(8), SMALL))
     batch = _batch(skills=(0, 1))
     etas = jnp.asarray([0.3, 0.004], jnp.float32)  # even a nonzero eta_num must not leak
-    step = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas,
-                                               learning.Step(train_number=False))[0])
+    step = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas, learning.Step(
+        train_number=False, encoder="plain"))[0])
     new = step(params)
     for name in ("w", "b"):
         assert np.asarray(new["number"][name]).tobytes() == \
             np.asarray(params["number"][name]).tobytes()
     for layer in ("conv", "hidden3", "hidden4", "gesture"):
         assert not np.array_equal(new[layer]["w"], params[layer]["w"]), layer
-    full = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, _batch(skills=(2,)), etas)[0])
+    full = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, _batch(skills=(2,)), etas,
+                                               learning.Step(encoder="plain"))[0])
     assert not np.array_equal(full(params)["number"]["w"], params["number"]["w"])
 
 
@@ -220,9 +221,11 @@ def test_sgd_step_is_the_two_rate_update(scene):
     params = _lively(network.init_params(jax.random.key(9), SMALL))
     batch = _batch(skills=(3, 4))
     etas = jnp.asarray([0.01, 0.003], jnp.float32)
-    new, _ = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas))(params)
-    g_num = jax.grad(lambda p: learning.losses(p, SMALL, scene, batch)[0].number)(params)
-    g_ges = jax.grad(lambda p: learning.losses(p, SMALL, scene, batch)[0].gesture)(params)
+    new, _ = jax.jit(lambda p: learning.sgd_step(p, SMALL, scene, batch, etas,
+                                                 learning.Step(encoder="plain")))(params)
+    loss = lambda p: learning.losses(p, SMALL, scene, batch, encoder="plain")[0]
+    g_num = jax.jit(jax.grad(lambda p: loss(p).number))(params)
+    g_ges = jax.jit(jax.grad(lambda p: loss(p).gesture))(params)
     want = jax.tree.map(lambda a, b: -0.01 * a - 0.003 * b, g_num, g_ges)
     got = jax.tree.map(lambda a, b: a - b, new, params)
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
@@ -241,8 +244,8 @@ def test_targets_drive_the_number_loss(scene):
                                                  10, 10]
     big = dict(params)
     big["number"] = {"w": params["number"]["w"], "b": jnp.zeros(11).at[10].set(5.0)}
-    l_zero = learning.losses(params, SMALL, scene, batch)[0].number
-    l_ten = learning.losses(big, SMALL, scene, batch)[0].number
+    l_zero = learning.losses(params, SMALL, scene, batch, encoder="plain")[0].number
+    l_ten = learning.losses(big, SMALL, scene, batch, encoder="plain")[0].number
     # saying 10 with logit +5 wins at the 6 steps whose target is 10, loses at the other 9
     p10 = np.exp(5) / (np.exp(5) + 10)
     p_other = 1 / (np.exp(5) + 10)
