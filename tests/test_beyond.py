@@ -12,13 +12,14 @@ import pytest
 from jcount import JcountError, beyond, cli
 from jcount.beyond import anatomy, beyond_report
 from jcount.beyond.trace import trace
-from jcount.config import NetworkConfig
 from jcount.engine import cache, learning
 from jcount.findings import analysis
 from jcount.model import network, puppet
 from jcount.model.skills import skill_id, targets
 from jcount.scene import layouts, render
 from jcount.studies import run
+
+from helpers import SMALL, tiny
 
 # the slow tier (an integration module): `pytest -m "not slow"` leaves it out
 pytestmark = pytest.mark.slow
@@ -174,9 +175,6 @@ def test_hidden4_finds_a_made_up_number_line():
                                rtol=0.02)
 
 
-SMALL = NetworkConfig(filters=2, hidden3=12, hidden4=10)
-
-
 @pytest.mark.parametrize("rendering", tuple(render.RENDERINGS))
 def test_trace_equals_the_plain_network(rendering):
     """The trace (the local path's closed loop) says, points and draws what
@@ -195,9 +193,10 @@ def test_trace_equals_the_plain_network(rendering):
     li, e, at = (a[::4] for a in puppet.enumerate_errors(n))     # a quarter: seconds
     bad = puppet.puppet_sequences(lay.columns, jnp.asarray(li), jnp.asarray(e),
                                   jnp.asarray(at))
+    traced = jax.jit(lambda seqs: trace(p, SMALL, scene, balls, seqs, hidden4=True))
+    unrolled = jax.jit(lambda seqs: network.unroll(p, SMALL, scene, balls, seqs))
     for seqs in (std, bad):
-        tr = trace(p, SMALL, scene, balls, seqs, hidden4=True)
-        out = network.unroll(p, SMALL, scene, balls, seqs)
+        tr, out = traced(seqs), unrolled(seqs)
         np.testing.assert_array_equal(tr.said, jnp.argmax(out.logits, -1))
         np.testing.assert_array_equal(tr.own, out.hand)
         np.testing.assert_array_equal(tr.pointed, network.nearest_posture(
@@ -241,9 +240,6 @@ def test_a_rendering_is_a_config_of_the_scene():
 
 @pytest.fixture(scope="module")
 def tiny_run(cache, tmp_path_factory):
-    import sys
-    sys.path.insert(0, str(Path(__file__).parent))
-    from test_run import tiny
     out = tmp_path_factory.mktemp("tiny") / "study2"
     run.run_study(tiny(study=2), [0], out, progress=False)
     return out
@@ -301,7 +297,6 @@ def test_beyond_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     with pytest.raises(JcountError, match="do not give its recorded accuracies"):
         beyond.final_networks(run_, "x")
     monkeypatch.undo()
-    from test_run import tiny
     search = analysis.Run(tmp_path, tiny(study=3), [0], {}, {})
     with pytest.raises(JcountError, match="length search: it keeps no final networks"):
         beyond.check_run(search)
@@ -377,7 +372,6 @@ def test_beyond_beside_a_run_trained_otherwise(tiny_run, tmp_path, monkeypatch, 
     import dataclasses
     import shutil
 
-    from test_run import tiny
     monkeypatch.chdir(tmp_path)
     cfg = tiny(study=2)
     erring = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, puppet_errors=0.5))

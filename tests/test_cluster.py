@@ -1,7 +1,6 @@
 """Sweeps and studies through Ray (``--ray``; jcount/cluster/), on a local cluster of 2
 worker CPUs: the same outputs as in one process, bit for bit, also when a worker is
 killed mid-task; and a clear error where Ray is absent."""
-import dataclasses
 import os
 import signal
 import sys

@@ -104,3 +104,19 @@ def test_the_top_level_is_small_and_no_module_is_long():
     long = {str(p.relative_to(PACKAGE)): n for p in PACKAGE.rglob("*.py")
             if (n := len(p.read_text().splitlines())) > 400}
     assert not long, long
+
+
+def test_no_test_module_imports_another():
+    """What the test modules share is in ``tests/helpers.py`` and ``conftest.py``; none
+    imports another test module, lazy imports included."""
+    tests = Path(__file__).resolve().parent
+    names = {p.stem for p in tests.glob("test_*.py")}
+    found = []
+    for path in sorted(tests.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module in names:
+                found.append(f"{path.name}: from {node.module}")
+            elif isinstance(node, ast.Import):
+                found += [f"{path.name}: import {a.name}" for a in node.names
+                          if a.name in names]
+    assert not found, found
