@@ -54,6 +54,17 @@ def searching(cfg, main=None, **fields):
     return dataclasses.replace(cfg, main=dataclasses.replace(main, search=search))
 
 
+_ONCE = {}
+
+
+def once(key, compute):
+    """``compute()`` the first time ``key`` is asked for in this session, then its
+    value: a slow path's results that several comparisons read (one compile)."""
+    if key not in _ONCE:
+        _ONCE[key] = compute()
+    return _ONCE[key]
+
+
 def write(tmp_path, text, name="grid.toml"):
     """``text`` as the file ``name`` in ``tmp_path``; its path."""
     path = tmp_path / name

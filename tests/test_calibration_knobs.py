@@ -15,7 +15,7 @@ from jcount.model import encoders, network
 from jcount.model.skills import SKILLS
 from jcount.scene import postures, render
 
-from helpers import SMALL, batch as _batch, lively as _lively
+from helpers import SMALL, batch as _batch, lively as _lively, once
 
 
 def test_teacher_forcing_shows_the_last_targets_hand(scene):
@@ -65,17 +65,6 @@ def test_teacher_forced_fast_paths_refuse_a_pointing_puppet(scene, monkeypatch):
     assert both.any()
 
 
-_ONCE = {}
-
-
-def _once(key, compute):
-    """``compute()`` the first time ``key`` is asked for: the plain path's gradients,
-    which both fast paths' comparisons read (the slow compile, once)."""
-    if key not in _ONCE:
-        _ONCE[key] = compute()
-    return _ONCE[key]
-
-
 @pytest.mark.parametrize("path", ["local", "variants"])
 def test_teacher_forced_fast_paths_equal_plain(scene, path):
     params = _lively(network.init_params(jax.random.key(5), SMALL))
@@ -88,7 +77,7 @@ def test_teacher_forced_fast_paths_equal_plain(scene, path):
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
     (g_fast, (l_fast, o_fast)) = grads(path)
-    (g_plain, (l_plain, o_plain)) = _once(("teacher", "plain"), lambda: grads("plain"))
+    (g_plain, (l_plain, o_plain)) = once(("teacher", "plain"), lambda: grads("plain"))
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     np.testing.assert_allclose(l_fast.number, l_plain.number, rtol=1e-6)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
@@ -139,7 +128,7 @@ def test_mixed_fast_paths_equal_plain(scene, path):
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
     (g_fast, (l_fast, o_fast)) = grads(path)
-    (g_plain, (l_plain, o_plain)) = _once(("mix", "plain"), lambda: grads("plain"))
+    (g_plain, (l_plain, o_plain)) = once(("mix", "plain"), lambda: grads("plain"))
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     np.testing.assert_allclose(l_fast.gesture, l_plain.gesture, rtol=1e-6)
     for a, b in zip(jax.tree.leaves(g_fast), jax.tree.leaves(g_plain)):

@@ -12,7 +12,7 @@ from jcount.model.encoders import local
 from jcount.model.skills import N_STEPS, nearest_posture, targets
 from jcount.scene import render
 
-from helpers import SMALL, batch as _batch, lively as _lively
+from helpers import SMALL, batch as _batch, lively as _lively, once
 
 
 def test_shapes_and_glorot_init():
@@ -83,7 +83,7 @@ def test_fast_paths_equal_plain_path(scene, path):
         return jax.jit(jax.grad(f, has_aux=True))(params)
 
     g_fast, (l_fast, o_fast) = grads(path)
-    g_plain, (l_plain, o_plain) = _plain_grads(grads)
+    g_plain, (l_plain, o_plain) = once(("closed", "paper net"), lambda: grads("plain"))
     np.testing.assert_array_equal(o_fast.hand, o_plain.hand)
     assert len(np.unique(np.asarray(o_fast.hand))) >= 3
     # puppet sequences whose own hand and the puppet's show together (the pair frames)
@@ -118,15 +118,6 @@ def test_evaluation_decisions_equal_the_unrolled_outputs(scene):
     correct = jax.jit(lambda p, path: evaluation.batch_correct(
         p, net, scene, batch.layouts, encoder=path), static_argnums=1)
     np.testing.assert_array_equal(correct(params, "local"), correct(params, "plain"))
-
-
-_PLAIN = {}
-
-
-def _plain_grads(grads):
-    if "plain" not in _PLAIN:  # the slow path, computed once for both comparisons
-        _PLAIN["plain"] = grads("plain")
-    return _PLAIN["plain"]
 
 
 def test_local_plan_covers_every_overlay():
