@@ -1,10 +1,13 @@
 """``jcount bench``'s projection of the whole paper: its counting of the protocol's work,
 by hand, with every chunk timed at one made-up rate (no program runs); and its table
-beside the timed ``jcount paper``."""
+beside the timed ``jcount paper``; its PyTorch loop's update against jcount's."""
 import json
 from pathlib import Path
 
-from jcount import bench
+import pytest
+
+from jcount import bench, studies
+from helpers import SMALL
 
 
 def test_the_paper_projection_counts_the_protocol(monkeypatch):
@@ -35,3 +38,22 @@ def test_the_table_shows_the_timed_paper_beside_the_projection(tmp_path, monkeyp
     monkeypatch.setattr(bench, "MEASURED_PAPER", str(tmp_path / "none.json"))
     table = bench.format_table(result)
     assert "projected whole paper" in table and "measured" not in table
+
+
+def test_the_pytorch_loop_makes_jcounts_update():
+    """The bench's PyTorch loop of the calibrated training (teacher-forced frames in one
+    batch, one torch Adam per loss) from jcount's parameters on the same batch: the same
+    two losses and the same first update of every layer, to float32 rounding (Adam's
+    first step is about eta * sign(g), so a gradient's rounding near 0 moves its entry of
+    the step by up to about eta * |dg| / epsilon: 1e-3 of the layer's largest step bounds
+    that for these sizes). Runs where the bench extra (torch) is installed."""
+    pytest.importorskip("torch")
+    from jcount.bench import bench_torch
+    cfg = studies.study_config(2, "quick", network=SMALL)
+    assert (cfg.feedback, cfg.optimizer) == ("teacher", "adam")    # the calibrated loop
+    r = bench_torch.check(cfg, encoder="plain")
+    assert r["number_loss"] < 1e-5 and r["gesture_loss"] < 1e-5
+    assert set(r["step"]) == {"conv.w", "conv.b", "hidden3.w", "hidden3.b", "hidden4.w",
+                              "hidden4.u", "hidden4.b", "number.w", "number.b",
+                              "gesture.w", "gesture.b"}
+    assert max(r["step"].values()) < 1e-3, r["step"]

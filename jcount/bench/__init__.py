@@ -84,21 +84,33 @@ def peak_gflops(n: int = 2048, repeats: int = 3) -> float:
 
 
 def _torch_rows(cfg, iterations: int) -> list[dict]:
+    """The PyTorch loop of the same algorithm (``bench_torch``) in each layout of the
+    cores: one process on all of them, or one single-threaded process per core; Adam
+    both in torch's default form and fused."""
     from jcount.bench import bench_torch
     if not bench_torch.available():
         return []
     cores = os.cpu_count() or 1
     gflop = flops_per_iteration(cfg, cfg.main.n_sub_batches * 10, "plain") / 1e9
     rows = []
-    for bf16 in (False, True):
+    for fused in ((False, True) if cfg.optimizer == "adam" else (False,)):
         for procs, threads in ((1, cores), (cores, 1)):
-            rate = bench_torch.seed_it_per_s(iterations, procs, threads, bf16)
-            rows.append({"path": "pytorch loop" + (" bf16" if bf16 else ""),
+            rate = bench_torch.seed_it_per_s(cfg, iterations, procs, threads, fused)
+            rows.append({"path": "pytorch loop" + (" fused adam" if fused else ""),
                          "seeds": procs, "batching": f"{procs} proc x {threads} thread",
                          "seed_it_per_s": round(rate, 2), "first_call_s": None,
                          "gflop_per_seed_it": round(gflop, 3),
                          "gflop_per_s": round(rate * gflop, 1)})
     return rows
+
+
+def _torch_check(cfg) -> dict:
+    """``bench_torch.check`` of the config at its scale (the fast path's step), rounded."""
+    from jcount.bench import bench_torch
+    r = bench_torch.check(cfg)
+    return {"number_loss": float(f"{r['number_loss']:.2g}"),
+            "gesture_loss": float(f"{r['gesture_loss']:.2g}"),
+            "step": float(f"{max(r['step'].values()):.2g}")}
 
 
 def bench(many: int = 30, iterations: int = 4, plain: bool = True,
@@ -115,6 +127,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
     batch = stage.n_sub_batches * 10
     peak = peak_gflops()
     rows = _torch_rows(cfg, max(iterations, 3)) if torch else []
+    check = _torch_check(paper) if rows else None
     cases = [("local", 1, None), ("variants", 1, None)]
     if plain:
         cases.append(("plain", 1, None))
@@ -137,8 +150,8 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
     evn = _time_eval(paper, many, 1)
     fast_many = max((r for r in rows if r["path"] == "local" and r["seeds"] == many),
                     key=lambda r: r["seed_it_per_s"])
-    torch_best = max((r["seed_it_per_s"] for r in rows if r["path"] == "pytorch loop"),
-                     default=None)
+    torch_best = max((r["seed_it_per_s"] for r in rows
+                      if r["path"].startswith("pytorch loop")), default=None)
     iters = sum(s.iterations for s in paper.stages)
     points = sum(s.iterations // paper.eval_every + 1 for s in paper.stages)
     extra = 2 * len(paper.stages)  # close and far at each stage's last point
@@ -167,6 +180,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                                            "rate_scale", "reduction")},
         "batch": batch, "iterations_per_chunk": iterations,
         "training": rows,
+        "pytorch_check": check,
         "fast_vs_pytorch": (round(fast_many["seed_it_per_s"] / torch_best, 1)
                             if torch_best else None),
         "evaluation_s": {"1": round(ev1, 2), str(many): round(evn, 2)},
@@ -248,6 +262,12 @@ def format_table(result: dict) -> str:
               "evaluation (3000 test sequences): " +
               ", ".join(f"{k} seed(s) {v} s" for k, v in ev.items()),
               "(first call: compile + one timed chunk)"]
+    c = result.get("pytorch_check")
+    if c:
+        lines.append(f"the PyTorch loop against jcount's step from the same parameters and "
+                     f"batch: losses apart by {c['number_loss']:.2g} and "
+                     f"{c['gesture_loss']:.2g} (relative), one update's step by at most "
+                     f"{c['step']:.2g} of its layer's largest")
     if result.get("fast_vs_pytorch"):
         lines.append(f"fast path, {p['seeds']} seeds, against the best PyTorch loop: "
                      f"{result['fast_vs_pytorch']}x")

@@ -1,117 +1,213 @@
-"""The per-seed PyTorch loop a researcher would write, for ``jcount bench``'s comparison.
+"""The per-seed PyTorch loop a careful researcher would write, for ``jcount bench``'s
+comparison: the same algorithm as the config's training, on the same data.
 
-Same sizes, data and closed gesture loop as jcount's plain path: ``nn.Conv2d``,
-``nn.MaxPool2d``, ``nn.Linear`` layers, a Python loop over the 15 steps in which every
-sequence's frame (ball image + trigger line + the hand of the posture nearest the last
-gesture output) goes through the convolution and Hidden 3, and ``torch.optim.SGD`` on
-``eta_num * L_num + eta_gest * L_gest``. Only the bench imports it; torch is the optional
-``bench`` extra (``pip install -e '.[bench]'``).
+``nn.Conv2d``, ``nn.MaxPool2d`` and ``nn.Linear`` layers, fp32. With teacher forcing
+(``feedback = "teacher"``, the calibrated default) every step's frame (ball image +
+trigger line + the hand of the last step's *target* posture + the puppet's hand) is known
+before the loop, so all 15 frames of every sequence go through the convolution and Hidden
+3 as one batch and only the Elman recurrence loops; with the closed loop (the
+uncalibrated values) each step's frame waits for the last step's gesture output. The
+update is the config's: one ``torch.optim.Adam`` per loss (Keras' constants, each loss's
+gradient from its own backward pass through the shared graph, each optimizer at its
+loss's rate), or ``torch.optim.SGD`` on ``eta_num * L_num + eta_gest * L_gest``.
+
+Adam's epsilon: torch adds it to the bias-corrected sqrt(v / (1 - b2^t)), Keras (and
+jcount, ``engine.optim``) to sqrt(v); the two agree at step t where torch's epsilon is
+Keras' over sqrt(1 - b2^t). The timed loop uses Keras' 1e-7 (the cost is the same);
+``check`` uses step 1's equivalent, so its one update is the same update.
+
+Only the bench imports this; torch is the optional ``bench`` extra
+(``pip install -e '.[bench]'``).
 """
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import time
 
 import numpy as np
 
 
-def _data(n_batches: int, seed: int):
-    """Ball images [n, 10, H, W] and the targets of Study 2's six sub-batches, made by
-    jcount (so both implementations see the same inputs)."""
+def _data(cfg, n_batches: int, seed: int):
+    """jcount's scene banks and ``n_batches`` training batches of the config's main
+    training (all its skills, one sub-batch each), as numpy: each batch's ball images
+    [10, H, W], the sequences' layouts, targets and the teacher-forced own hands
+    [B, 15] (so both implementations see the same inputs)."""
     import jax
     import jax.numpy as jnp
 
     from jcount.engine import learning
+    from jcount.model import network
+    from jcount.model.skills import SKILLS
     from jcount.scene import layouts, render
-    scene = render.make_scene()
+    scene = render.scene_of(cfg)
     data = layouts.dataset(jax.random.key(seed), n_batches)
+    skills = jnp.asarray([SKILLS.index(s) for s in cfg.main.skills], jnp.int32)
+
+    @jax.jit
+    def make(columns, keys):
+        batch = learning.Batch(layouts.Layouts(columns, keys), skills)
+        seqs = learning.sequences(batch)
+        hands = network.hands_of(seqs.targets, cfg.feedback)
+        return batch, {"balls": learning.ball_images(scene, batch.layouts),
+                       "layout": seqs.layout, "given": hands.given.T,
+                       **seqs.targets._asdict()}
     out = []
     for b in range(n_batches):
-        batch = learning.Batch(layouts.Layouts(data.columns[b], data.keys[b]),
-                               jnp.arange(6, dtype=jnp.int32))
-        seqs = learning.sequences(batch)
-        out.append({"balls": np.asarray(learning.ball_images(scene, batch.layouts)),
-                    "layout": np.asarray(seqs.layout),
-                    **{k: np.asarray(v) for k, v in seqs.targets._asdict().items()}})
+        batch, arrays = make(data.columns[b], data.keys[b])
+        out.append({k: np.asarray(v) for k, v in arrays.items()})
     banks = {k: np.asarray(v) for k, v in scene._asdict().items()}
-    return banks, out
+    return banks, out, batch
 
 
-def _loop(iterations: int, threads: int, bf16: bool, seed: int, queue=None):
+def _torch_model(cfg, banks):
+    """(the network as an ``nn.Module``, the training iteration, its two losses'
+    function) for ``cfg``."""
     import torch
     from torch import nn
-    torch.set_num_threads(threads)
-    torch.manual_seed(seed)
-    banks, batches = _data(2, seed)
+
+    from jcount.model.network import N_JOINTS, N_TRIGGERS, N_WORDS
+    net = cfg.network
     t = {k: torch.from_numpy(np.array(v)) for k, v in banks.items()}  # writable copies
     hands, line, postures = t["hands"], t["line"], t["gestures"]
+    h, w = hands.shape[1:]
+    flat = net.flat_size()
 
     class Net(nn.Module):
         def __init__(self):
             super().__init__()
-            self.conv = nn.Conv2d(1, 7, 3)
-            self.pool = nn.MaxPool2d(2)
-            self.hidden3 = nn.Linear(19 * 66 * 7, 130)
-            self.hidden4 = nn.Linear(130 + 2, 135)
-            self.context = nn.Linear(135, 135, bias=False)
-            self.number = nn.Linear(135, 11)
-            self.gesture = nn.Linear(135, 7)
+            self.conv = nn.Conv2d(1, net.filters, net.kernel)
+            self.pool = nn.MaxPool2d(net.pool)
+            self.hidden3 = nn.Linear(flat, net.hidden3)
+            self.hidden4 = nn.Linear(net.hidden3 + N_TRIGGERS, net.hidden4)
+            self.context = nn.Linear(net.hidden4, net.hidden4, bias=False)
+            self.number = nn.Linear(net.hidden4, N_WORDS)
+            self.gesture = nn.Linear(net.hidden4, N_JOINTS)
+            nn.init.constant_(self.conv.bias, net.conv_bias_init)
 
-        def forward(self, balls, layout, visual, trigger, puppet):
-            h = torch.zeros(layout.shape[0], 135)
-            seen = torch.full((layout.shape[0],), 11, dtype=torch.long)
+        def encode(self, frames):                    # [N, H, W] -> Hidden 3 [N, hidden3]
+            x = self.pool(torch.relu(self.conv(frames[:, None])))
+            return torch.tanh(self.hidden3(x.flatten(1)))
+
+        def elman(self, x4, hid):                    # one step from Hidden 4's input
+            hid = torch.sigmoid(x4 + self.context(hid))
+            return hid, self.number(hid), torch.sigmoid(self.gesture(hid))
+
+        def forward(self, b):
+            n = b["layout"].shape[0]
+            hid = torch.zeros(n, net.hidden4)
+            base = b["balls"][b["layout"]] + b["visual"][:, None, None] * line
+            trig = b["trigger"]
             logits, gestures = [], []
-            for step in range(15):
-                frame = torch.clamp(balls[layout] + visual[:, None, None] * line
-                                    + hands[seen] + hands[puppet[:, step]], max=1.0)
-                x = self.pool(torch.relu(self.conv(frame[:, None])))
-                x = torch.tanh(self.hidden3(x.flatten(1)))
-                h = torch.sigmoid(self.hidden4(torch.cat([x, trigger], 1)) + self.context(h))
-                g = torch.sigmoid(self.gesture(h))
-                logits.append(self.number(h))
-                gestures.append(g)
-                with torch.no_grad():
-                    seen = torch.cdist(g.float(), postures).argmin(1)
+            if cfg.feedback == "teacher":             # every frame known: one batch
+                frames = torch.clamp(base[:, None] + hands[b["given"]]
+                                     + hands[b["puppet_hand"]], max=1.0)
+                h3 = self.encode(frames.reshape(-1, h, w)).reshape(n, 15, -1)
+                x4 = self.hidden4(torch.cat([h3, trig[:, None].expand(n, 15, -1)], 2))
+                for step in range(15):
+                    hid, lo, g = self.elman(x4[:, step], hid)
+                    logits.append(lo)
+                    gestures.append(g)
+            else:                                     # each frame waits for the last
+                seen = torch.full((n,), hands.shape[0] - 1, dtype=torch.long)
+                for step in range(15):
+                    frame = torch.clamp(base + hands[seen] + hands[b["puppet_hand"][:, step]],
+                                        max=1.0)
+                    x4 = self.hidden4(torch.cat([self.encode(frame), trig], 1))
+                    hid, lo, g = self.elman(x4, hid)
+                    logits.append(lo)
+                    gestures.append(g)
+                    with torch.no_grad():
+                        seen = torch.cdist(g, postures).argmin(1)
             return torch.stack(logits, 1), torch.stack(gestures, 1)
 
-    net = Net()
-    opt = torch.optim.SGD(net.parameters(), lr=1.0)
-    data = [{k: torch.from_numpy(v) for k, v in b.items()} for b in batches]
-    for b in data:
-        b["layout"], b["number"], b["gesture"] = (b["layout"].long(), b["number"].long(),
-                                                  b["gesture"].long())
-        b["puppet_hand"] = b["puppet_hand"].long()
+    def losses(model, b):
+        logits, gest = model(b)
+        ce = nn.functional.cross_entropy(logits.reshape(-1, N_WORDS), b["number"].reshape(-1),
+                                         reduction="sum")
+        sse = ((gest - postures[b["gesture"]]) ** 2).sum()
+        if cfg.reduction == "mean":
+            ce, sse = ce / logits.shape[0], sse / logits.shape[0]
+        return ce, sse
+    return Net, losses
 
-    def iteration(b):
-        opt.zero_grad()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            logits, gest = net(b["balls"], b["layout"], b["visual"], b["trigger"],
-                               b["puppet_hand"])
-        ce = nn.functional.cross_entropy(logits.float().reshape(-1, 11),
-                                         b["number"].reshape(-1), reduction="sum")
-        sse = ((gest.float() - postures[b["gesture"]]) ** 2).sum()
-        (0.001 * ce + 0.002 * sse).backward()
+
+def _etas(cfg):
+    return cfg.main.eta_num * cfg.rate_scale, cfg.main.eta_gest * cfg.rate_scale
+
+
+def _optimizers(cfg, model, eps: float = 1e-7, fused: bool = False):
+    """The config's update as torch optimizers: [(optimizer, which loss)], ``None`` for
+    the rates' weighted sum (SGD)."""
+    import torch
+    eta_num, eta_gest = _etas(cfg)
+    if cfg.optimizer == "adam":
+        from jcount.engine.optim import ADAM
+        make = lambda lr: torch.optim.Adam(model.parameters(), lr=lr, betas=ADAM[:2],
+                                           eps=eps, fused=fused)
+        return [(make(eta_num), 0), (make(eta_gest), 1)]
+    return [(torch.optim.SGD(model.parameters(), lr=1.0, momentum=cfg.momentum), None)]
+
+
+def _step(cfg, model, losses, opts, b):
+    """One update; the two losses."""
+    import torch
+    ce, sse = losses(model, b)
+    params = list(model.parameters())
+    if opts[0][1] is None:                           # SGD on the weighted sum
+        eta_num, eta_gest = _etas(cfg)
+        opts[0][0].zero_grad()
+        (eta_num * ce + eta_gest * sse).backward()
+        opts[0][0].step()
+        return ce, sse
+    grads = (torch.autograd.grad(ce, params, retain_graph=True, allow_unused=True),
+             torch.autograd.grad(sse, params, allow_unused=True))
+    for opt, which in opts:                          # both from the same parameters
+        for p, g in zip(params, grads[which]):
+            p.grad = g
         opt.step()
+    return ce, sse
 
-    iteration(data[0])  # warm-up
+
+def _tensors(batches):
+    import torch
+    data = []
+    for b in batches:
+        d = {k: torch.from_numpy(np.array(v)) for k, v in b.items()}
+        for k in ("layout", "number", "gesture", "puppet_hand", "given"):
+            d[k] = d[k].long()
+        data.append(d)
+    return data
+
+
+def _loop(cfg, iterations: int, threads: int, seed: int, fused: bool, queue=None):
+    import torch
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    banks, batches, _ = _data(cfg, 2, seed)
+    Net, losses = _torch_model(cfg, banks)
+    model = Net()
+    opts = _optimizers(cfg, model, fused=fused)
+    data = _tensors(batches)
+    _step(cfg, model, losses, opts, data[0])          # warm-up
     start = time.perf_counter()
     for i in range(iterations):
-        iteration(data[i % len(data)])
+        _step(cfg, model, losses, opts, data[i % len(data)])
     seconds = (time.perf_counter() - start) / iterations
     if queue is not None:
         queue.put(seconds)
     return seconds
 
 
-def seed_it_per_s(iterations: int = 3, processes: int = 1, threads: int = 1,
-                  bf16: bool = False) -> float:
+def seed_it_per_s(cfg, iterations: int = 3, processes: int = 1, threads: int = 1,
+                  fused: bool = False) -> float:
     """Seed-iterations per second of ``processes`` independent per-seed loops (each with
-    ``threads`` threads) running at once."""
+    ``threads`` threads) running at once; ``fused``: torch's fused Adam."""
     if processes == 1:
-        return 1.0 / _loop(iterations, threads, bf16, 0)
+        return 1.0 / _loop(cfg, iterations, threads, 0, fused)
     ctx = mp.get_context("spawn")
     queue = ctx.Queue()
-    procs = [ctx.Process(target=_loop, args=(iterations, threads, bf16, i, queue))
+    procs = [ctx.Process(target=_loop, args=(cfg, iterations, threads, i, fused, queue))
              for i in range(processes)]
     for p in procs:
         p.start()
@@ -119,6 +215,70 @@ def seed_it_per_s(iterations: int = 3, processes: int = 1, threads: int = 1,
     for p in procs:
         p.join()
     return sum(1.0 / s for s in times)
+
+
+def to_torch(model, params) -> None:
+    """Load jcount's parameters (one run's pytree) into the torch ``model``."""
+    import torch
+    p = {k: {n: np.asarray(v) for n, v in leaves.items()} for k, leaves in params.items()}
+    sd = {"conv.weight": p["conv"]["w"].transpose(3, 2, 0, 1), "conv.bias": p["conv"]["b"],
+          "hidden3.weight": p["hidden3"]["w"].T, "hidden3.bias": p["hidden3"]["b"],
+          "hidden4.weight": p["hidden4"]["w"].T, "hidden4.bias": p["hidden4"]["b"],
+          "context.weight": p["hidden4"]["u"].T,
+          "number.weight": p["number"]["w"].T, "number.bias": p["number"]["b"],
+          "gesture.weight": p["gesture"]["w"].T, "gesture.bias": p["gesture"]["b"]}
+    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in sd.items()})
+
+
+def from_torch(model) -> dict:
+    """The torch ``model``'s parameters as jcount's pytree (numpy)."""
+    sd = {k: v.detach().numpy() for k, v in model.state_dict().items()}
+    return {"conv": {"w": sd["conv.weight"].transpose(2, 3, 1, 0), "b": sd["conv.bias"]},
+            "hidden3": {"w": sd["hidden3.weight"].T, "b": sd["hidden3.bias"]},
+            "hidden4": {"w": sd["hidden4.weight"].T, "u": sd["context.weight"].T,
+                        "b": sd["hidden4.bias"]},
+            "number": {"w": sd["number.weight"].T, "b": sd["number.bias"]},
+            "gesture": {"w": sd["gesture.weight"].T, "b": sd["gesture.bias"]}}
+
+
+def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
+    """The torch loop against jcount's training step from the same parameters, on the
+    same batch: each loss's relative
+    difference, and the largest difference of one update's step per layer relative to
+    that layer's largest step (jcount's ``train_step``, ``encoder``'s path)."""
+    import jax
+    import jax.numpy as jnp
+    import torch
+
+    from jcount.engine import data as run_data, learning, programs
+    from jcount.scene import render
+    torch.set_num_threads(1)
+    banks, batches, batch = _data(cfg, 1, seed)
+    params = jax.tree.map(lambda a: a[0], run_data.init_params(cfg, run_data.seed_keys([seed])))
+    Net, losses = _torch_model(cfg, banks)
+    model = Net()
+    to_torch(model, params)
+    eps = 1e-7 / math.sqrt(1 - 0.999)                # Keras' epsilon at step 1 (above)
+    ce, sse = _step(cfg, model, losses, _optimizers(cfg, model, eps=eps),
+                    _tensors(batches)[0])
+    after = from_torch(model)
+
+    scene = render.scene_of(cfg)
+    step = programs.program(cfg, cfg.main, encoder=encoder).step
+    # (jcount's step renders the batch's ball images from its layouts' keys, as _data did)
+    new, _, ls = jax.jit(learning.train_step, static_argnums=(2, 6))(params, learning.init_opt_state(params, step),
+                                     cfg.network, scene, batch,
+                                     jnp.asarray(_etas(cfg), jnp.float32), step)
+    rel = lambda a, b: abs(float(a) - float(b)) / max(abs(float(b)), 1e-30)
+    steps = {}
+    for layer in params:
+        for leaf in params[layer]:
+            ours = np.asarray(params[layer][leaf]) - np.asarray(new[layer][leaf])
+            theirs = np.asarray(params[layer][leaf]) - after[layer][leaf]
+            steps[f"{layer}.{leaf}"] = float(np.abs(ours - theirs).max()
+                                             / max(np.abs(ours).max(), 1e-30))
+    return {"number_loss": rel(ce.item(), ls.number), "gesture_loss": rel(sse.item(), ls.gesture),
+            "step": steps}
 
 
 def available() -> bool:
