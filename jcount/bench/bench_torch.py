@@ -4,12 +4,13 @@ comparison: the same algorithm as the config's training, on the same data.
 ``nn.Conv2d``, ``nn.MaxPool2d`` and ``nn.Linear`` layers, fp32. With teacher forcing
 (``feedback = "teacher"``, the calibrated default) every step's frame (ball image +
 trigger line + the hand of the last step's *target* posture + the puppet's hand) is known
-before the loop, so all 15 frames of every sequence go through the convolution and Hidden
-3 as one batch and only the Elman recurrence loops; with the closed loop (the
-uncalibrated values) each step's frame waits for the last step's gesture output. The
+before the loop: they are composed at once, go through the convolution and Hidden 3 in
+batches (``STEPS_PER_ENCODE``), and Hidden 4's input weights take all 15 steps in one
+matmul, so only the Elman recurrence loops; with the closed loop (the uncalibrated
+values) each step's frame waits for the last step's gesture output. The
 update is the config's: one ``torch.optim.Adam`` per loss (Keras' constants, each loss's
 gradient from its own backward pass through the shared graph, each optimizer at its
-loss's rate), or ``torch.optim.SGD`` on ``eta_num * L_num + eta_gest * L_gest``.
+loss's rate; torch's batched backward of both, ``is_grads_batched``, was slower here), or ``torch.optim.SGD`` on ``eta_num * L_num + eta_gest * L_gest``.
 
 Adam's epsilon: torch adds it to the bias-corrected sqrt(v / (1 - b2^t)), Keras (and
 jcount, ``engine.optim``) to sqrt(v); the two agree at step t where torch's epsilon is
@@ -26,6 +27,14 @@ import multiprocessing as mp
 import time
 
 import numpy as np
+
+
+# With teacher forcing every frame is known before the loop; the convolution and Hidden 3
+# take them STEPS_PER_ENCODE steps (all sequences) at a time. All 15 at once (900 frames,
+# a 128 MB conv activation) ran at half the rate of one step at a time here (2 cores:
+# 0.29-0.30 against 0.58-0.70 seed-it/s, one thread, a busy machine): the activations
+# and their gradients stop fitting the caches.
+STEPS_PER_ENCODE = 1
 
 
 def _data(cfg, n_batches: int, seed: int):
@@ -99,10 +108,11 @@ def _torch_model(cfg, banks):
             base = b["balls"][b["layout"]] + b["visual"][:, None, None] * line
             trig = b["trigger"]
             logits, gestures = [], []
-            if cfg.feedback == "teacher":             # every frame known: one batch
+            if cfg.feedback == "teacher":             # every frame known before the loop
                 frames = torch.clamp(base[:, None] + hands[b["given"]]
                                      + hands[b["puppet_hand"]], max=1.0)
-                h3 = self.encode(frames.reshape(-1, h, w)).reshape(n, 15, -1)
+                h3 = torch.cat([self.encode(f.reshape(-1, h, w)).reshape(n, f.shape[1], -1)
+                                for f in frames.split(STEPS_PER_ENCODE, 1)], 1)
                 x4 = self.hidden4(torch.cat([h3, trig[:, None].expand(n, 15, -1)], 2))
                 for step in range(15):
                     hid, lo, g = self.elman(x4[:, step], hid)
