@@ -118,6 +118,14 @@ def test_a_study_in_shards_equals_the_one_process_study(cluster, cache, tmp_path
     assert not list((cache / "runs").rglob("*.npz"))                 # parts cleared
 
 
+def test_a_local_clusters_workers_are_not_niced(cluster):
+    """Ray starts its workers at niceness 15: beside any other work on the machine they
+    would all but stop. A local cluster's are at the driver's."""
+    def niceness():
+        return os.nice(0)
+    assert ray.get(ray.remote(num_cpus=0)(niceness).remote()) == os.nice(0)
+
+
 def test_shards_cover_the_seeds_in_order():
     assert shards_of(range(5), 2) == [[0, 1], [2, 3, 4]]
     assert sum(shards_of(range(30), 4), []) == list(range(30))

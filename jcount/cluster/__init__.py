@@ -73,7 +73,8 @@ def require_ray():
 
 def connect(cluster: Cluster):
     """Join (or start) the cluster; the tasks see this process's ``$JCOUNT_CACHE`` and
-    ``PYTHONPATH``. Reuses a connection this process already holds."""
+    ``PYTHONPATH``; a local cluster's workers run at this process's priority (not Ray's
+    default niceness of 15). Reuses a connection this process already holds."""
     ray = require_ray()
     if cluster.task_cpus < 1:
         raise JcountError(f"--task-cpus must be >= 1, got {cluster.task_cpus}")
@@ -89,6 +90,11 @@ def connect(cluster: Cluster):
         address = "local" if cluster.address is None else cluster.address
         if address != "local":
             _probe(address)
+        if address == "local":
+            # Ray starts its workers at niceness 15, below everything else on the
+            # machine; a local cluster's tasks are the run itself (a user's own
+            # $RAY_worker_niceness wins)
+            os.environ.setdefault("RAY_worker_niceness", "0")
         try:
             if address == "local":
                 ray.init(address="local", num_cpus=cluster.local_cpus, **kw)
