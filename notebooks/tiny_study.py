@@ -24,9 +24,11 @@ from jcount.config import NetworkConfig
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with
 
-cfg = studies.study_config(2, "quick", eval_every=5, train_batches=10, test_batches=2,
-                           network=NetworkConfig(filters=3, hidden3=16, hidden4=16))
-short = lambda stage: dataclasses.replace(stage, iterations=10)
+# (the test suite's tiny Study 2, tests/helpers.py: the programs it compiled already are
+# read back from its program cache when the suite runs this notebook)
+cfg = studies.study_config(2, "quick", eval_every=2, train_batches=6, test_batches=2,
+                           network=NetworkConfig(filters=2, hidden3=12, hidden4=10))
+short = lambda stage: dataclasses.replace(stage, iterations=4)
 cfg = dataclasses.replace(cfg, pretraining=tuple(map(short, cfg.pretraining)),
                           main=short(cfg.main))
 print(cfg.main)

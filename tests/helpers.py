@@ -35,7 +35,9 @@ def lively(params, recurrent=10.0, gesture=30.0):
 
 def tiny(study=3, lengths=(2, 4), main=4, **net):
     """Study ``study``'s protocol with a tiny network and 4-iteration stages; Study 3 as a
-    length search over ``lengths`` (the longest: ``main``)."""
+    length search over ``lengths`` (the longest: ``main``). notebooks/tiny_study.py
+    writes ``tiny(study=2)`` out (a notebook does not import the tests), so that it
+    shares its programs: keep the two alike."""
     cfg = studies.study_config(study, "quick", eval_every=2, train_batches=6, test_batches=2,
                                network=NetworkConfig(filters=2, hidden3=12, hidden4=10, **net))
     shorten = lambda s: dataclasses.replace(s, iterations=4)
