@@ -175,6 +175,12 @@ def test_hidden4_finds_a_made_up_number_line():
                                rtol=0.02)
 
 
+# (the network, scene and images as arguments: each rendering runs the same programs)
+_traced = jax.jit(lambda p, scene, balls, seqs: trace(p, SMALL, scene, balls, seqs,
+                                                      hidden4=True))
+_unrolled = jax.jit(lambda p, scene, balls, seqs: network.unroll(p, SMALL, scene, balls, seqs))
+
+
 @pytest.mark.parametrize("rendering", tuple(render.RENDERINGS))
 def test_trace_equals_the_plain_network(rendering):
     """The trace (the local path's closed loop) says, points and draws what
@@ -193,10 +199,8 @@ def test_trace_equals_the_plain_network(rendering):
     li, e, at = (a[::4] for a in puppet.enumerate_errors(n))     # a quarter: seconds
     bad = puppet.puppet_sequences(lay.columns, jnp.asarray(li), jnp.asarray(e),
                                   jnp.asarray(at))
-    traced = jax.jit(lambda seqs: trace(p, SMALL, scene, balls, seqs, hidden4=True))
-    unrolled = jax.jit(lambda seqs: network.unroll(p, SMALL, scene, balls, seqs))
     for seqs in (std, bad):
-        tr, out = traced(seqs), unrolled(seqs)
+        tr, out = _traced(p, scene, balls, seqs), _unrolled(p, scene, balls, seqs)
         np.testing.assert_array_equal(tr.said, jnp.argmax(out.logits, -1))
         np.testing.assert_array_equal(tr.own, out.hand)
         np.testing.assert_array_equal(tr.pointed, network.nearest_posture(
