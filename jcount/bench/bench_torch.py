@@ -10,7 +10,8 @@ matmul, so only the Elman recurrence loops; with the closed loop (the uncalibrat
 values) each step's frame waits for the last step's gesture output. The
 update is the config's: one ``torch.optim.Adam`` per loss (Keras' constants, each loss's
 gradient from its own backward pass through the shared graph, each optimizer at its
-loss's rate; torch's batched backward of both, ``is_grads_batched``, was slower here), or ``torch.optim.SGD`` on ``eta_num * L_num + eta_gest * L_gest``.
+loss's rate; torch's batched backward of both, ``is_grads_batched``, was slower here),
+or ``torch.optim.SGD`` on ``eta_num * L_num + eta_gest * L_gest``.
 
 Adam's epsilon: torch adds it to the bias-corrected sqrt(v / (1 - b2^t)), Keras (and
 jcount, ``engine.optim``) to sqrt(v); the two agree at step t where torch's epsilon is
@@ -143,16 +144,18 @@ def _torch_model(cfg, banks):
 
 
 def _etas(cfg):
-    return cfg.main.eta_num * cfg.rate_scale, cfg.main.eta_gest * cfg.rate_scale
+    from jcount.engine.programs import stage_etas
+    return stage_etas(cfg, cfg.main)
 
 
 def _optimizers(cfg, model, eps: float = 1e-7, fused: bool = False):
     """The config's update as torch optimizers: [(optimizer, which loss)], ``None`` for
     the rates' weighted sum (SGD)."""
     import torch
+
+    from jcount.engine.optim import ADAM
     eta_num, eta_gest = _etas(cfg)
     if cfg.optimizer == "adam":
-        from jcount.engine.optim import ADAM
         make = lambda lr: torch.optim.Adam(model.parameters(), lr=lr, betas=ADAM[:2],
                                            eps=eps, fused=fused)
         return [(make(eta_num), 0), (make(eta_gest), 1)]
@@ -227,35 +230,40 @@ def seed_it_per_s(cfg, iterations: int = 3, processes: int = 1, threads: int = 1
     return sum(1.0 / s for s in times)
 
 
+# torch's state-dict key <- (jcount's layer, leaf, the axes' order in torch's layout)
+_LAYOUT = {"conv.weight": ("conv", "w", (3, 2, 0, 1)), "conv.bias": ("conv", "b", None),
+           "hidden3.weight": ("hidden3", "w", (1, 0)), "hidden3.bias": ("hidden3", "b", None),
+           "hidden4.weight": ("hidden4", "w", (1, 0)), "hidden4.bias": ("hidden4", "b", None),
+           "context.weight": ("hidden4", "u", (1, 0)),
+           "number.weight": ("number", "w", (1, 0)), "number.bias": ("number", "b", None),
+           "gesture.weight": ("gesture", "w", (1, 0)), "gesture.bias": ("gesture", "b", None)}
+
+
 def to_torch(model, params) -> None:
     """Load jcount's parameters (one run's pytree) into the torch ``model``."""
     import torch
-    p = {k: {n: np.asarray(v) for n, v in leaves.items()} for k, leaves in params.items()}
-    sd = {"conv.weight": p["conv"]["w"].transpose(3, 2, 0, 1), "conv.bias": p["conv"]["b"],
-          "hidden3.weight": p["hidden3"]["w"].T, "hidden3.bias": p["hidden3"]["b"],
-          "hidden4.weight": p["hidden4"]["w"].T, "hidden4.bias": p["hidden4"]["b"],
-          "context.weight": p["hidden4"]["u"].T,
-          "number.weight": p["number"]["w"].T, "number.bias": p["number"]["b"],
-          "gesture.weight": p["gesture"]["w"].T, "gesture.bias": p["gesture"]["b"]}
-    model.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in sd.items()})
+    sd = {}
+    for key, (layer, leaf, axes) in _LAYOUT.items():
+        a = np.asarray(params[layer][leaf])
+        sd[key] = torch.from_numpy(np.array(a if axes is None else a.transpose(axes)))
+    model.load_state_dict(sd)
 
 
 def from_torch(model) -> dict:
     """The torch ``model``'s parameters as jcount's pytree (numpy)."""
-    sd = {k: v.detach().numpy() for k, v in model.state_dict().items()}
-    return {"conv": {"w": sd["conv.weight"].transpose(2, 3, 1, 0), "b": sd["conv.bias"]},
-            "hidden3": {"w": sd["hidden3.weight"].T, "b": sd["hidden3.bias"]},
-            "hidden4": {"w": sd["hidden4.weight"].T, "u": sd["context.weight"].T,
-                        "b": sd["hidden4.bias"]},
-            "number": {"w": sd["number.weight"].T, "b": sd["number.bias"]},
-            "gesture": {"w": sd["gesture.weight"].T, "b": sd["gesture.bias"]}}
+    sd = model.state_dict()
+    out = {}
+    for key, (layer, leaf, axes) in _LAYOUT.items():
+        a = sd[key].detach().numpy()
+        out.setdefault(layer, {})[leaf] = a if axes is None else a.transpose(np.argsort(axes))
+    return out
 
 
 def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
     """The torch loop against jcount's training step from the same parameters, on the
-    same batch: each loss's relative
-    difference, and the largest difference of one update's step per layer relative to
-    that layer's largest step (jcount's ``train_step``, ``encoder``'s path)."""
+    same batch: each loss's relative difference, and the largest difference of one
+    update's step per layer relative to that layer's largest step (jcount's
+    ``train_step``, ``encoder``'s path)."""
     import jax
     import jax.numpy as jnp
     import torch
@@ -268,7 +276,8 @@ def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
     Net, losses = _torch_model(cfg, banks)
     model = Net()
     to_torch(model, params)
-    eps = 1e-7 / math.sqrt(1 - 0.999)                # Keras' epsilon at step 1 (above)
+    from jcount.engine.optim import ADAM
+    eps = ADAM[2] / math.sqrt(1 - ADAM[1])           # Keras' epsilon at step 1 (above)
     ce, sse = _step(cfg, model, losses, _optimizers(cfg, model, eps=eps),
                     _tensors(batches)[0])
     after = from_torch(model)
@@ -276,9 +285,9 @@ def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
     scene = render.scene_of(cfg)
     step = programs.program(cfg, cfg.main, encoder=encoder).step
     # (jcount's step renders the batch's ball images from its layouts' keys, as _data did)
-    new, _, ls = jax.jit(learning.train_step, static_argnums=(2, 6))(params, learning.init_opt_state(params, step),
-                                     cfg.network, scene, batch,
-                                     jnp.asarray(_etas(cfg), jnp.float32), step)
+    train_step = jax.jit(learning.train_step, static_argnums=(2, 6))
+    new, _, ls = train_step(params, learning.init_opt_state(params, step), cfg.network,
+                            scene, batch, jnp.asarray(_etas(cfg), jnp.float32), step)
     rel = lambda a, b: abs(float(a) - float(b)) / max(abs(float(b)), 1e-30)
     steps = {}
     for layer in params:
@@ -287,8 +296,8 @@ def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
             theirs = np.asarray(params[layer][leaf]) - after[layer][leaf]
             steps[f"{layer}.{leaf}"] = float(np.abs(ours - theirs).max()
                                              / max(np.abs(ours).max(), 1e-30))
-    return {"number_loss": rel(ce.item(), ls.number), "gesture_loss": rel(sse.item(), ls.gesture),
-            "step": steps}
+    return {"number_loss": rel(ce.item(), ls.number),
+            "gesture_loss": rel(sse.item(), ls.gesture), "step": steps}
 
 
 def available() -> bool:
