@@ -3,7 +3,8 @@ the paper's scale (batch 60, Adam per loss, teacher-forced frames), many seeds i
 program as a run has them, profiled op by op, and beside it two programs that are not
 the algorithm but bound what a cut could win: the backward pass pulled once (for the
 losses' sum) instead of once per loss, and no Adam (the gradients applied as they are).
-It changes no default.
+And the algorithm with its two pulls stacked (``jax.vmap`` over the pull), and whether
+its first chunk's parameters are bit-identical to the two pulls'. It changes no default.
 
     python experiments/profile_main.py [--seeds 30] [--iterations 8] [--rounds 4]
 
@@ -70,8 +71,26 @@ def _no_adam():
         optim.adam_direction = orig
 
 
+@contextlib.contextmanager
+def _stacked():
+    """The algorithm, its two cotangents pulled at once (``jax.vmap`` over the pull)."""
+    orig = learning.gradients
+
+    def gradients(loss, params, etas, per_loss, train_number):
+        if not (per_loss and train_number):
+            return orig(loss, params, etas, per_loss, train_number)
+        ls, pull = jax.vjp(loss, params)
+        g, = jax.vmap(pull)(learning.Losses(jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])))
+        return (jax.tree.map(lambda a: a[0], g), jax.tree.map(lambda a: a[1], g)), ls
+    learning.gradients = gradients
+    try:
+        yield
+    finally:
+        learning.gradients = orig
+
+
 VARIANTS = {"calibrated": contextlib.nullcontext, "one pull": _one_pull,
-            "no adam": _no_adam}
+            "no adam": _no_adam, "stacked pulls (vmap)": _stacked}
 
 
 def _programs(seeds: int, iterations: int):
@@ -94,8 +113,11 @@ def _programs(seeds: int, iterations: int):
             out = call(out[:2], iterations)  # and the sharded inputs' second compile
             jax.block_until_ready(out)
             made[name] = (chunk, call, out[:2])
+    ref = jax.tree.leaves(made["calibrated"][2][0])
+    same = {name: all(np.array_equal(a, b) for a, b in zip(ref, jax.tree.leaves(m[2][0])))
+            for name, m in made.items() if name != "calibrated"}
     programs.make_chunk.cache_clear()
-    return made, (values, scene, train, keys.schedule)
+    return made, (values, scene, train, keys.schedule), same
 
 
 def _rates(made, seeds: int, iterations: int, rounds: int) -> dict:
@@ -164,15 +186,17 @@ def main() -> None:
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", default="results/evidence/profile-main.json")
     a = ap.parse_args()
-    made, args = _programs(a.seeds, a.iterations)
+    made, args, same = _programs(a.seeds, a.iterations)
     result = {"seeds": a.seeds, "iterations_per_chunk": a.iterations,
               "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(),
                           "python": platform.python_version(), "jax": jax.__version__,
                           "peak_gflop_per_s": round(peak_gflops(), 1)},
               "rates": _rates(made, a.seeds, a.iterations, a.rounds),
+              "params_bit_identical_after_two_chunks": same,
               "profile": _profile(made, args, a.seeds, a.iterations, a.top)}
     write_result(a.out, result)
-    print(json.dumps({k: result[k] for k in ("machine", "rates")}, indent=1))
+    print(json.dumps({k: result[k] for k in ("machine", "rates",
+                                             "params_bit_identical_after_two_chunks")}))
     p = result["profile"]
     print("core ms per seed-iteration:", p["core_ms_per_seed_it"], p["parts_ms"])
     for row in p["top"]:
