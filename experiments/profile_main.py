@@ -45,52 +45,41 @@ from _common import write_result  # noqa: E402
 
 
 @contextlib.contextmanager
-def _one_pull():
+def _patched(module, name: str, value):
+    """``module.name`` is ``value`` inside the block (read when a program is traced)."""
+    orig = getattr(module, name)
+    setattr(module, name, value)
+    try:
+        yield
+    finally:
+        setattr(module, name, orig)
+
+
+def _one_pull_gradients(loss, params, etas, per_loss, train_number):
     """Both optimizers get the gradient of the losses' sum: one backward pass."""
-    orig = learning.gradients
-
-    def gradients(loss, params, etas, per_loss, train_number):
-        ls, pull = jax.vjp(loss, params)
-        g, = pull(learning.Losses(jnp.ones(()), jnp.ones(())))
-        return (g, g), ls
-    learning.gradients = gradients
-    try:
-        yield
-    finally:
-        learning.gradients = orig
+    ls, pull = jax.vjp(loss, params)
+    g, = pull(learning.Losses(jnp.ones(()), jnp.ones(())))
+    return (g, g), ls
 
 
-@contextlib.contextmanager
-def _no_adam():
-    """Each loss's gradient taken as its direction: no moments read or written."""
-    orig = optim.adam_direction
-    optim.adam_direction = lambda state, g, t: (g, state)
-    try:
-        yield
-    finally:
-        optim.adam_direction = orig
+_GRADIENTS = learning.gradients      # the algorithm's, whatever a variant patches in
 
 
-@contextlib.contextmanager
-def _stacked():
+def _stacked_gradients(loss, params, etas, per_loss, train_number):
     """The algorithm, its two cotangents pulled at once (``jax.vmap`` over the pull)."""
-    orig = learning.gradients
-
-    def gradients(loss, params, etas, per_loss, train_number):
-        if not (per_loss and train_number):
-            return orig(loss, params, etas, per_loss, train_number)
-        ls, pull = jax.vjp(loss, params)
-        g, = jax.vmap(pull)(learning.Losses(jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])))
-        return (jax.tree.map(lambda a: a[0], g), jax.tree.map(lambda a: a[1], g)), ls
-    learning.gradients = gradients
-    try:
-        yield
-    finally:
-        learning.gradients = orig
+    if not (per_loss and train_number):
+        return _GRADIENTS(loss, params, etas, per_loss, train_number)
+    ls, pull = jax.vjp(loss, params)
+    g, = jax.vmap(pull)(learning.Losses(jnp.array([1.0, 0.0]), jnp.array([0.0, 1.0])))
+    return (jax.tree.map(lambda a: a[0], g), jax.tree.map(lambda a: a[1], g)), ls
 
 
-VARIANTS = {"calibrated": contextlib.nullcontext, "one pull": _one_pull,
-            "no adam": _no_adam, "stacked pulls (vmap)": _stacked}
+# "no adam": each loss's gradient taken as its direction, no moments read or written
+VARIANTS = {
+    "calibrated": contextlib.nullcontext,
+    "one pull": lambda: _patched(learning, "gradients", _one_pull_gradients),
+    "no adam": lambda: _patched(optim, "adam_direction", lambda state, g, t: (g, state)),
+    "stacked pulls (vmap)": lambda: _patched(learning, "gradients", _stacked_gradients)}
 
 
 def _programs(seeds: int, iterations: int):
