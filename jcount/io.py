@@ -6,6 +6,7 @@ import fcntl
 import math
 import os
 import tempfile
+import zipfile
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -162,12 +163,35 @@ def read_json(path: str | os.PathLike, what: str = ""):
     return _read(path, what, json.loads, (json.JSONDecodeError, UnicodeDecodeError), "JSON")
 
 
-def save_npz(path: Path, arrays: dict[str, np.ndarray], compress: bool = False) -> None:
+def save_npz(path: Path, arrays: dict, compress: bool = False) -> None:
     """Write ``arrays`` as an .npz, atomically; ``compress``: zip-deflated (a run's
-    committed metrics; checkpoints, written every few minutes, are not)."""
+    committed metrics; checkpoints, written every few minutes, are not). A value is an
+    array (numpy, JAX) or a function of no arguments that makes one; each is made and
+    copied to the host when written, one at a time, so a checkpoint's write holds one
+    leaf's copy, not a second copy of every run's state. The layout is ``np.savez``'s
+    (``np.load`` reads it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        (np.savez_compressed if compress else np.savez)(f, **arrays)
+    how = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", how, allowZip64=True) as z:
+        for name, value in arrays.items():
+            a = host_array(value() if callable(value) else value)
+            with z.open(name + ".npy", "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, a, allow_pickle=False)
+            del a
+
+
+def host_array(value) -> np.ndarray:
+    """``value`` as a numpy array; a JAX array's copy is made from its shards, so it is
+    not kept on the array (``np.asarray`` of a JAX array keeps its host copy as long as
+    the array lives: a checkpoint would hold a second copy of every run's state until
+    the next chunk replaced them)."""
+    shards = getattr(value, "addressable_shards", None)
+    if shards is None:
+        return np.asanyarray(value)
+    out = np.empty(value.shape, value.dtype)
+    for shard in shards:
+        out[shard.index] = np.asarray(shard.data)
+    return out
 
 
 def load_npz(path: Path, what: str, advice: str = "delete it to start over"

@@ -61,6 +61,33 @@ def test_atomic_path_replaces_only_on_success(tmp_path):
     assert out.read_text() == "new" and os.listdir(tmp_path) == ["metrics.txt"]
 
 
+def test_save_npz_writes_arrays_and_makers_one_at_a_time(tmp_path):
+    """``save_npz`` writes numpy and JAX arrays (sharded over the devices or not) and
+    functions that make arrays, in ``np.load``'s format, deflated or not; a JAX array's
+    host copy is not left on it (a checkpoint would hold one of every run's state)."""
+    import jax.numpy as jnp
+    import numpy as np
+    from jcount.engine.devices import place_runs
+    from jcount.io import host_array, load_npz, save_npz
+    sharded = place_runs(jnp.arange(12.0).reshape(4, 3))
+    made = []
+    arrays = {"a": np.arange(5), "sharded": sharded, "scalar": jnp.float32(2.5),
+              "made": lambda: made.append(1) or np.full((2, 2), 7, np.int8),
+              "digest": np.str_("abc")}
+    for compress in (False, True):
+        save_npz(tmp_path / "x.npz", arrays, compress=compress)
+        z = load_npz(tmp_path / "x.npz", "test file")
+        assert list(z) == list(arrays)
+        np.testing.assert_array_equal(z["a"], np.arange(5))
+        np.testing.assert_array_equal(z["sharded"], np.arange(12.0).reshape(4, 3))
+        assert z["sharded"].dtype == np.float32 and z["scalar"] == np.float32(2.5)
+        np.testing.assert_array_equal(z["made"], np.full((2, 2), 7, np.int8))
+        assert str(z["digest"]) == "abc"
+    assert made == [1, 1] and os.listdir(tmp_path) == ["x.npz"]
+    assert sharded._npy_value is None                 # no host copy kept on the array
+    np.testing.assert_array_equal(host_array(sharded), np.asarray(sharded))
+
+
 @pytest.mark.parametrize("argv, message", [
     (["study", "4"], "unknown study '4'"),
     (["study", "2", "--seeds", "0"], "--seeds: must be >= 1"),

@@ -22,8 +22,10 @@ from jcount.runfolder.metrics import empty_metrics
 CHECKPOINT_FORMAT = 2   # 2: the optimizer's state
 
 
-def flatten_params(params, prefix: str = "params") -> dict[str, np.ndarray]:
-    return {f"{prefix}/{layer}/{name}": np.asarray(a)
+def flatten_params(params, prefix: str = "params") -> dict:
+    """The leaves of ``params`` by their names in a file, as they are (arrays, or
+    functions that make them: ``io.save_npz`` writes them one at a time)."""
+    return {f"{prefix}/{layer}/{name}": a
             for layer, leaves in params.items() for name, a in leaves.items()}
 
 
@@ -67,8 +69,11 @@ class Checkpoint(NamedTuple):
 
 
 def write_checkpoint(path: Path, digest: str, seeds, ckpt: Checkpoint) -> None:
+    """Write ``ckpt`` atomically, one array at a time (a leaf of its params or optimizer
+    state may be a function that makes it: the host loop's runs in parts), so the
+    write never holds a second copy of every run's state (0.7 GB at 30 runs)."""
     arrays = flatten_params(ckpt.params)
-    arrays.update({_tree_key("opt", p): np.asarray(a)
+    arrays.update({_tree_key("opt", p): a
                    for p, a in jax.tree_util.tree_flatten_with_path(ckpt.opt_state)[0]})
     for stage, m in ckpt.metrics.items():
         arrays.update({f"metrics/{stage}/{k}": v for k, v in m.items()})
