@@ -7,7 +7,7 @@ interleaved, so the ratio holds on a busy machine; and a checkpoint's write.
     python experiments/search_cost.py [--seeds 30] [--iterations 4] [--repeats 3]
 
 writes ``results/evidence/search-cost.json``. Since the host drops finished runs (no
-conditional in the program, ``training._train_chunk``), the search's case runs the
+conditional in the program, ``training._shrink``), the search's case runs the
 program of "alone, twice the runs" with other lengths; at 2a666c8 it ran the program
 with a conditional around each step (2.0x a run alone per run-iteration, there)."""
 from __future__ import annotations

@@ -408,3 +408,45 @@ def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_pat
     report.write_report(tmp_path)
     assert (tmp_path / "figures" / f"accuracy_L{chosen}.png").exists()
     assert not (tmp_path / "figures" / f"accuracy_L{L_other}.png").exists()
+
+
+def test_runs_that_reach_their_length_leave_the_program(cache, tmp_path):
+    """A program of two lengths (2 and 6, two seeds: runs 0 and 2 are seed 0's and seed
+    1's L = 2): once its L = 2 runs end, the host trains the others alone and keeps the
+    ended ones' final state aside. The networks it returns are, bit for bit, those of
+    each length trained alone (L = 2's after its 2 iterations); a kill after the ended
+    runs left (a checkpoint written from the two parts) resumes to the same networks
+    and metrics, and the checkpoint holds every run's state at that chunk."""
+    cfg = tiny(lengths=(2, 6), main=6)
+    stage = run.program_stage(cfg.main, (2, 6))
+    seeds, runs = [0, 1], run.study_runs(stage, [0, 1])
+    assert runs == [0, 0, 1, 1]
+    p0 = data.init_params(cfg, data.seed_keys(seeds))
+    p0 = jax.tree.map(lambda a: jnp.repeat(a, 2, axis=0), p0)
+    kw = dict(digest="d", progress=False)
+    offset = len(cfg.pretraining)
+    whole, m = training.run_stages(cfg, (stage,), offset, runs, p0,
+                                   ckpt_path=tmp_path / "a.npz", **kw)
+    for L, rows in ((2, [0, 2]), (6, [1, 3])):
+        alone = run.program_stage(cfg.main, (L,))
+        p, _ = training.run_stages(cfg, (alone,), offset, seeds,
+                                   jax.tree.map(lambda a: a[np.asarray(rows)], p0),
+                                   ckpt_path=tmp_path / f"L{L}.npz", **kw)
+        for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(p)):
+            np.testing.assert_array_equal(np.asarray(a)[rows], b, err_msg=f"L = {L}")
+    ck = tmp_path / "cut.npz"
+    with pytest.raises(training.RunInterrupted):     # chunk 2: L = 6's runs alone
+        training.run_stages(cfg, (stage,), offset, runs, p0, ckpt_path=ck, stop_after=2, **kw)
+    saved = checkpoints.read_checkpoint(ck, "d", runs, cfg, (stage,))
+    assert saved.chunks == 2
+    ended = jax.tree.map(lambda a: np.asarray(a)[[0, 2]], whole)
+    for a, b in zip(jax.tree.leaves(saved.params), jax.tree.leaves(ended)):
+        np.testing.assert_array_equal(np.asarray(a)[[0, 2]], b)
+    again, m2 = training.run_stages(cfg, (stage,), offset, runs, p0, ckpt_path=ck,
+                                    resume=saved, **kw)
+    for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    for k in m[stage.name]:
+        np.testing.assert_array_equal(m[stage.name][k], m2[stage.name][k], err_msg=k)
+    assert np.isnan(m[stage.name]["accuracy"][[0, 2], 2:]).all()
+    assert not np.isnan(m[stage.name]["accuracy"][[1, 3], 3]).any()

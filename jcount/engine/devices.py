@@ -46,6 +46,12 @@ def place_runs(tree):
         mesh, jax.sharding.PartitionSpec("seeds")))
 
 
+def take_runs(tree, rows):
+    """The runs ``rows`` (positions on the leading run axis) of every array of ``tree``,
+    placed as ``place_runs`` places them."""
+    return place_runs(jax.tree.map(lambda a: a[rows], tree))
+
+
 def over_seeds(f, xs, shared=(), batch: int | None = None):
     """``f(x, shared)`` for every seed's slice ``x`` of ``xs`` (leading seed axis), in one
     program: seeds sharded over the devices, ``shared`` replicated. A seed count that the

@@ -8,6 +8,8 @@ import contextlib
 import os
 import time
 from pathlib import Path
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,9 +18,10 @@ from jcount import JcountError
 from jcount.config import Config, StageConfig
 from jcount.engine.checkpoints import Checkpoint, write_checkpoint
 from jcount.engine.data import seed_keys, test_sets, training_sets
-from jcount.engine.devices import SEED_BATCH, place_runs
+from jcount.engine.devices import SEED_BATCH, place_runs, take_runs
 from jcount.engine.programs import (NetValues, RunValues, init_opt_state, make_chunk,
                                     make_evaluate, program, render_tests, run_values)
+from jcount.io import host_array
 from jcount.model.skills import COUNTING
 from jcount.runfolder.metrics import TEST_SETS, empty_metrics, select
 from jcount.scene import render
@@ -103,60 +106,107 @@ def _accuracy_note(acc: np.ndarray, stage: StageConfig) -> str:
     return " ".join(parts)
 
 
-def _evaluate_point(evaluate, params, scene, tests, images: dict, m: dict, point: int,
-                    stage: StageConfig, eval_every: int, net_values: NetValues,
-                    clock: dict | None = None) -> None:
+def _evaluate_point(evaluate, live: _Live, scene, m: dict, point: int,
+                    stage: StageConfig, eval_every: int, clock: dict | None = None) -> None:
     """Fill ``m["accuracy"][:, point]`` for the runs still training at ``point`` (its
     iteration is at most their length): the standard test set always; close and far at
     every point if the stage asks, else at each run's last point. A search that keeps
     the chosen length's curves alone (``search.curves = "chosen"``) evaluates each run
-    at its last point only, every set. ``images``: the stage's rendered test sets,
-    filled as each is first needed."""
+    at its last point only, every set. A set evaluated at every point is drawn when
+    first needed and kept for the stage (``live.images``); one evaluated at its runs'
+    last points alone is drawn for the runs ending there and dropped (a run's last
+    point comes once), so a search's images are never all held."""
     it = point * eval_every
-    active = it <= m["lengths"]
-    last = it == m["lengths"]
+    lengths = m["lengths"][live.rows]
+    active, last = it <= lengths, it == lengths
     ends_only = stage.search is not None and stage.search.curves == "chosen"
     for ti, name in enumerate(TEST_SETS):
         every = not ends_only and (ti == 0 or stage.extra_sets_every_point)
         mask = active if every else last
-        if mask.any():
-            if name not in images:
+        if not mask.any():
+            continue
+        rows, params, test, net = live.rows, live.params, live.tests[name], live.values.network
+        if every:
+            if name not in live.images:
                 with timed(clock, "render", render_tests()):
-                    images[name] = render_tests()(scene, tests[name])
-                    images[name].block_until_ready()
-            with timed(clock, "evaluate", evaluate):
-                m["accuracy"][:, point, ti] = np.asarray(
-                    evaluate(params, scene, tests[name], images[name], jnp.asarray(mask),
-                             net_values))
+                    live.images[name] = render_tests()(scene, test)
+                    live.images[name].block_until_ready()
+            drawn = live.images[name]
+        else:
+            if not mask.all():
+                pick = np.flatnonzero(mask)
+                rows, mask = rows[pick], mask[pick]
+                params, test, net = (take_runs(t, pick) for t in (params, test, net))
+            with timed(clock, "render", render_tests()):
+                drawn = render_tests()(scene, test)
+                drawn.block_until_ready()
+        with timed(clock, "evaluate", evaluate):
+            m["accuracy"][rows, point, ti] = np.asarray(
+                evaluate(params, scene, test, drawn, jnp.asarray(mask), net))
 
 
-def _train_chunk(chunk, start: int, lengths: np.ndarray, params, opt_state,
-                 values: RunValues, scene, train, schedule_keys):
-    """One chunk of the runs still training at ``start`` (``start < lengths``; a length is
-    a multiple of the chunk, so a run trains all of it or none): the others are not given
-    to the program and stay as they are (losses NaN, skills -1). The program held a
-    conditional around the training step before (one per run and iteration); a run of
-    Study 3's search (60 runs) then trained at half the speed of a run alone (30 runs),
-    with the conditional once per chunk at 1/1.45 of it (on a busy machine); without
-    any, 60 runs cost what 30 do per run (``experiments/search_cost.py``,
-    results/evidence/search-cost.json).
-    Returns (params, opt_state, losses [R, n, 2], skills [R, n, n_sub]), the last two
-    as numpy."""
-    active = np.flatnonzero(start < lengths)
-    if len(active) == len(lengths):
-        params, opt_state, ls, skills = chunk(params, opt_state, values, scene, train,
-                                              schedule_keys, jnp.int32(start))
-        return params, opt_state, np.asarray(ls), np.asarray(skills)
-    take = lambda tree: place_runs(jax.tree.map(lambda a: a[active], tree))
-    p, o, ls_a, sk_a = chunk(take(params), take(opt_state), take(values), scene,
-                             take(train), take(schedule_keys), jnp.int32(start))
-    put = lambda tree, sub: place_runs(jax.tree.map(lambda a, b: a.at[active].set(b),
-                                                    tree, sub))
-    ls_a, sk_a = np.asarray(ls_a), np.asarray(sk_a)
-    ls = np.full((len(lengths),) + ls_a.shape[1:], np.nan, np.float32)
-    skills = np.full((len(lengths),) + sk_a.shape[1:], -1, np.int32)
-    ls[active], skills[active] = ls_a, sk_a
-    return put(params, p), put(opt_state, o), ls, skills
+class _Live(NamedTuple):
+    """What a stage's host loop holds of the runs still training (``rows``: their
+    positions among the stage's runs, in order): their networks, optimizer states,
+    traced values, training sets, schedule keys, test sets and the images of the sets
+    evaluated at every point (filled as each is first needed). A run that has reached
+    its length (a search's shorter lengths) leaves it (``_shrink``, to ``_Ended``): the
+    programs are given the others alone, with no conditional in them, and no copy of
+    every run's state is made while they train. (Taking the live runs out of every
+    run's arrays and putting them back after each chunk held four copies of the
+    states at once: a two-length program of Study 3 at the paper's shapes peaked at
+    8.5 GB, 4.9 now, ``results/evidence/memory-loop.json``. The conditional the program
+    held before ran a run of the search at half the speed of a run alone:
+    ``experiments/search_cost.py``.)"""
+    rows: np.ndarray
+    params: dict
+    opt_state: dict
+    values: RunValues
+    train: object
+    schedule_keys: jax.Array
+    tests: dict
+    images: dict
+
+    def take(self, keep: np.ndarray) -> _Live:
+        """These runs' ``keep`` (positions into ``rows``), placed on the devices."""
+        return _Live(self.rows[keep], *(take_runs(t, keep) for t in self[1:]))
+
+
+class _Ended(NamedTuple):
+    """The final networks and optimizer states (numpy) of runs that left ``_Live``."""
+    rows: np.ndarray
+    params: dict
+    opt_state: dict
+
+
+def _shrink(live: _Live, ended: list, active: np.ndarray) -> _Live:
+    """Move the runs of ``live`` not in ``active`` (run positions) to ``ended``, in
+    place, and return the others (the arrays of every run are not copied)."""
+    stays = np.isin(live.rows, active)
+    keep, gone = np.flatnonzero(stays), np.flatnonzero(~stays)
+    host = lambda tree: jax.tree.map(lambda a: host_array(a[gone]), tree)
+    ended.append(_Ended(live.rows[gone], host(live.params), host(live.opt_state)))
+    return live.take(keep)
+
+
+def _all_runs(live: _Live, ended: list, field: str, n: int, lazy: bool = False):
+    """Every run's ``field`` (``params`` or ``opt_state``) tree: the live runs' and the
+    ended ones', leaf by leaf. ``lazy``: each leaf a function that makes it (a
+    checkpoint writes one leaf at a time), else arrays placed on the devices."""
+    tree = getattr(live, field)
+    if not ended:
+        return tree
+    parts = [(e.rows, getattr(e, field)) for e in ended] + [(live.rows, tree)]
+
+    def leaf(*leaves):
+        def make():
+            out = np.empty((n,) + leaves[0].shape[1:], leaves[0].dtype)
+            for (rows, _), a in zip(parts, leaves):
+                out[rows] = host_array(a)
+            return out
+        return make
+    made = jax.tree.map(leaf, *(t for _, t in parts))
+    return made if lazy else place_runs(jax.tree.map(lambda f: jnp.asarray(f()), made))
 
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
@@ -200,8 +250,6 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             stage = stages[si]
             bar.set_description(stage.name)
             n_chunks = stage.iterations // cfg.eval_every
-            tests = test_sets(cfg, keys, stage_offset + si)
-            images = {}
             chunk = make_chunk(program(cfg, stage, encoder=encoder, batch=seed_batch,
                                        traced=traced))
             stage_values = place_runs(values[stage.name])
@@ -209,29 +257,41 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             start_chunk = first_chunk if si == first_stage else 0
             opt_state = place_runs(resume.opt_state if resume and si == first_stage
                                    and start_chunk else init_opt_state(cfg, params))
+            live = _Live(np.arange(n), params, opt_state, stage_values, train,
+                         keys.schedule, test_sets(cfg, keys, stage_offset + si), {})
+            del params, opt_state
+            ended = []
             m = metrics.get(stage.name)
             if m is None or start_chunk == 0:
                 m = empty_metrics(cfg, stage, n)
                 m["lengths"] = lengths
-                _evaluate_point(evaluate, params, scene, tests, images, m, 0, stage,
-                                cfg.eval_every, stage_values.network, clock)
+                _evaluate_point(evaluate, live, scene, m, 0, stage,
+                                cfg.eval_every, clock)
             metrics[stage.name] = m
             for c in range(start_chunk, n_chunks):
                 start = c * cfg.eval_every
+                active = np.flatnonzero(start < lengths)
+                if len(active) < len(live.rows):
+                    # runs that reached their length leave: the program is given the
+                    # others alone (a length search's), as their own program of fewer runs
+                    live = _shrink(live, ended, active)
                 with timed(clock, "train", chunk):
-                    params, opt_state, ls, skills = _train_chunk(
-                        chunk, start, lengths, params, opt_state, stage_values, scene,
-                        train, keys.schedule)
+                    p, o, ls, skills = chunk(live.params, live.opt_state, live.values,
+                                             scene, live.train, live.schedule_keys,
+                                             jnp.int32(start))
+                    live = live._replace(params=p, opt_state=o)
+                    del p, o
                     sl = slice(start, start + cfg.eval_every)
-                    m["loss"][:, sl] = ls
-                    m["skills"][:, sl] = skills
-                _evaluate_point(evaluate, params, scene, tests, images, m, c + 1, stage,
-                                cfg.eval_every, stage_values.network, clock)
+                    m["loss"][live.rows, sl] = np.asarray(ls)
+                    m["skills"][live.rows, sl] = np.asarray(skills)
+                _evaluate_point(evaluate, live, scene, m, c + 1, stage,
+                                cfg.eval_every, clock)
                 stopping = stop_after is not None and chunks_run + 1 >= stop_after
                 if stopping or time.perf_counter() - last_write >= every:
                     with timed(clock, "checkpoint"):
-                        write_checkpoint(ckpt_path, digest, seeds,
-                                         Checkpoint(si, c + 1, params, metrics, opt_state))
+                        write_checkpoint(ckpt_path, digest, seeds, Checkpoint(
+                            si, c + 1, _all_runs(live, ended, "params", n, lazy=True),
+                            metrics, _all_runs(live, ended, "opt_state", n, lazy=True)))
                     last_write = time.perf_counter()
                 bar.update(cfg.eval_every)
                 note = _accuracy_note(m["accuracy"][:, c + 1], stage)
@@ -242,6 +302,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 chunks_run += 1
                 if stop_after is not None and chunks_run >= stop_after:
                     raise RunInterrupted(f"stopped after {chunks_run} chunks")
+            params = _all_runs(live, ended, "params", n)
+            del live, ended
     finally:
         bar.close()
     return params, metrics
