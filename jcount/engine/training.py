@@ -155,7 +155,7 @@ class _Live(NamedTuple):
     every run's state is made while they train. (Taking the live runs out of every
     run's arrays and putting them back after each chunk held four copies of the
     states at once: a two-length program of Study 3 at the paper's shapes peaked at
-    8.5 GB, 4.9 now, ``results/evidence/memory-loop.json``. The conditional the program
+    8.6 GB, 5.2 now, ``results/evidence/memory-loop.json``. The conditional the program
     held before ran a run of the search at half the speed of a run alone:
     ``experiments/search_cost.py``.)"""
     rows: np.ndarray
