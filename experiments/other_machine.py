@@ -21,22 +21,25 @@ from pathlib import Path
 import numpy as np
 
 from _common import write_result
+from jcount.bench import _cpu_name
 
 
 def _cpu() -> dict:
+    """The CPU's name (``bench._cpu_name``), family, model and vector extensions: what
+    decides how XLA's programs round (the name alone may be only "AMD EPYC")."""
     info = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            key = key.strip()
-            if key in ("model name", "cpu family", "model") and key not in info:
-                info[key] = value.strip()
-            if key == "flags" and "flags" not in info:
-                flags = value.split()
-                info["flags"] = {"avx2": "avx2" in flags, "avx512f": "avx512f" in flags}
+            key, _, value = (part.strip() for part in line.partition(":"))
+            if key in ("cpu family", "model", "flags") and key not in info:
+                info[key] = value
     except OSError:
         pass
-    return info | {"machine": platform.machine()}
+    flags = info.pop("flags", "").split()
+    return {"cpu family": info.get("cpu family"), "model": info.get("model"),
+            "model name": _cpu_name(),
+            "flags": {"avx2": "avx2" in flags, "avx512f": "avx512f" in flags},
+            "machine": platform.machine()}
 
 
 def _runs_by_length(z, stage: str) -> dict[int, np.ndarray]:

@@ -19,7 +19,7 @@ from jcount.config import Config, StageConfig
 from jcount.engine.checkpoints import Checkpoint, write_checkpoint
 from jcount.engine.data import seed_keys, test_sets, training_sets
 from jcount.engine.devices import SEED_BATCH, place_runs, take_runs
-from jcount.engine.programs import (NetValues, RunValues, init_opt_state, make_chunk,
+from jcount.engine.programs import (RunValues, init_opt_state, make_chunk,
                                     make_evaluate, program, render_tests, run_values)
 from jcount.io import host_array
 from jcount.model.skills import COUNTING
