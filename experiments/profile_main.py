@@ -12,7 +12,9 @@ writes ``results/evidence/profile-main.json``: each program's seed-iterations/s 
 median of ``--rounds`` chunks, the programs taking turns, so the machine's drift falls on
 each alike), and the base program's core time per seed-iteration by part (forward,
 backward, the rest: Adam and the loop) with its costliest operations (XLA's names, shapes
-and what they compute, from the profiler's trace and the compiled program)."""
+and what they compute, from the profiler's trace and the compiled program). Also the
+fast path's Hidden 3 cotangent in its earlier form (``local.times_transposed``).
+``--profile NAME``: profile that program op by op instead of the base one."""
 from __future__ import annotations
 
 import argparse
@@ -39,6 +41,7 @@ import numpy as np  # noqa: E402
 from jcount import studies  # noqa: E402
 from jcount.bench import _cpu_name, peak_gflops  # noqa: E402
 from jcount.engine import data, learning, optim, programs  # noqa: E402
+from jcount.model.encoders import local  # noqa: E402
 from jcount.scene import render  # noqa: E402
 
 from _common import write_result  # noqa: E402
@@ -74,9 +77,13 @@ def _stacked_gradients(loss, params, etas, per_loss, train_number):
     return (jax.tree.map(lambda a: a[0], g), jax.tree.map(lambda a: a[1], g)), ls
 
 
-# "no adam": each loss's gradient taken as its direction, no moments read or written
+# "no adam": each loss's gradient taken as its direction, no moments read or written;
+# "cotangent as ct @ W3.T": Hidden 3's input cotangent in the form before
+# ``local.times_transposed`` (the same bits, slower)
 VARIANTS = {
     "calibrated": contextlib.nullcontext,
+    "cotangent as ct @ W3.T": lambda: _patched(local, "times_transposed",
+                                               lambda a, w: a @ w.T),
     "one pull": lambda: _patched(learning, "gradients", _one_pull_gradients),
     "no adam": lambda: _patched(optim, "adam_direction", lambda state, g, t: (g, state)),
     "stacked pulls (vmap)": lambda: _patched(learning, "gradients", _stacked_gradients)}
@@ -131,9 +138,11 @@ def _part(op_name: str) -> str:
     return "forward" if "jvp(" in op_name else "the rest"
 
 
-def _profile(made, args, seeds: int, iterations: int, top: int) -> dict:
-    """Core time per seed-iteration by part and by operation, from one traced chunk."""
-    chunk, call, state = made["calibrated"]
+def _profile(made, args, seeds: int, iterations: int, top: int,
+             name: str = "calibrated") -> dict:
+    """Core time per seed-iteration by part and by operation, from one traced chunk of
+    the program ``name``."""
+    chunk, call, state = made[name]
     hlo = chunk.lower(*state, *args, jnp.int32(0)).compile().as_text()
     info = {}
     for m in re.finditer(r"^\s*(?:ROOT )?%?([\w.\-]+) = (\S+) .*$", hlo, re.M):
@@ -174,6 +183,8 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=4)
     ap.add_argument("--top", type=int, default=25)
     ap.add_argument("--out", default="results/evidence/profile-main.json")
+    ap.add_argument("--profile", default="calibrated", choices=list(VARIANTS),
+                    help="the program profiled op by op [calibrated]")
     a = ap.parse_args()
     made, args, same = _programs(a.seeds, a.iterations)
     result = {"seeds": a.seeds, "iterations_per_chunk": a.iterations,
@@ -182,7 +193,8 @@ def main() -> None:
                           "peak_gflop_per_s": round(peak_gflops(), 1)},
               "rates": _rates(made, a.seeds, a.iterations, a.rounds),
               "params_bit_identical_after_two_chunks": same,
-              "profile": _profile(made, args, a.seeds, a.iterations, a.top)}
+              "profiled": a.profile,
+              "profile": _profile(made, args, a.seeds, a.iterations, a.top, a.profile)}
     write_result(a.out, result)
     print(json.dumps({k: result[k] for k in ("machine", "rates",
                                              "params_bit_identical_after_two_chunks")}))

@@ -112,6 +112,20 @@ def test_materialize_is_the_identity():
     np.testing.assert_allclose(g, jnp.cos(x), rtol=1e-6)
 
 
+def test_times_transposed_is_a_times_w_transposed():
+    """``a @ w.T`` in the layout the backward pass uses, eager and jitted, against the
+    float64 product within float32's bound for a sum of ``k`` products."""
+    a = jax.random.normal(jax.random.key(3), (3, 5))
+    w = jax.random.normal(jax.random.key(4), (7, 5))
+    exact = np.asarray(a, np.float64) @ np.asarray(w, np.float64).T
+    bound = 5 * np.finfo(np.float32).eps * (np.abs(np.asarray(a, np.float64))
+                                            @ np.abs(np.asarray(w, np.float64)).T)
+    for f in (local.times_transposed, jax.jit(local.times_transposed)):
+        got = np.asarray(f(a, w))
+        assert got.shape == (3, 7)
+        assert np.all(np.abs(got - exact) <= bound)
+
+
 def test_local_hidden3_backward_equals_autodiff(monkeypatch):
     """The written-out backward pass of Hidden 3's plain and window parts against JAX's
     own derivative of the same forward, with two groups, overlapping boxes (the in-place

@@ -203,12 +203,22 @@ def _local_hidden3_fwd(pooled, cells, w3, b3, boxes, grid):
     return (base, tuple(outs)), (pooled, w3, tuple(res), tuple(c.shape for c in cells))
 
 
+def times_transposed(a, w):
+    """``a @ w.T`` for a short ``a`` [L, h3] and Hidden 3's weights ``w`` [X, h3],
+    computed as ``(w @ a.T).T``: XLA:CPU runs a dot that contracts both operands' last
+    axes about 3x slower than this layout (0.5 against 0.16 ms per seed-iteration at
+    the paper's size, architecture.md "Performance"). The barriers keep XLA from folding
+    the transposes back into the slow form; each element is the same sum of products."""
+    bar = jax.lax.optimization_barrier
+    return bar(w @ bar(a.T)).T
+
+
 def _local_hidden3_bwd(boxes, grid, res, cts):
     pooled, w3, diffs, shapes = res
     ct_base, ct_outs = cts
     n_layouts, n_filters = pooled.shape[:2]
     flat = pooled.reshape(n_layouts, -1)
-    d_pooled = (ct_base @ w3.T).reshape(pooled.shape)
+    d_pooled = times_transposed(ct_base, w3).reshape(pooled.shape)
     dw = (flat.T @ ct_base).reshape(n_filters, *grid, -1)                 # [F, ph, pw, h3]
     d_cells = []
     for diff, ct, group, shape in zip(diffs, ct_outs, boxes, shapes):
