@@ -114,7 +114,7 @@ def test_materialize_is_the_identity():
 
 def test_times_transposed_is_a_times_w_transposed():
     """``a @ w.T`` in the layout the backward pass uses, eager and jitted, against the
-    float64 product within float32's bound for a sum of ``k`` products."""
+    float64 product within float32's bound for a sum of 5 products."""
     a = jax.random.normal(jax.random.key(3), (3, 5))
     w = jax.random.normal(jax.random.key(4), (7, 5))
     exact = np.asarray(a, np.float64) @ np.asarray(w, np.float64).T

@@ -206,9 +206,10 @@ def _local_hidden3_fwd(pooled, cells, w3, b3, boxes, grid):
 def times_transposed(a, w):
     """``a @ w.T`` for a short ``a`` [L, h3] and Hidden 3's weights ``w`` [X, h3],
     computed as ``(w @ a.T).T``: XLA:CPU runs a dot that contracts both operands' last
-    axes about 3x slower than this layout (0.5 against 0.16 ms per seed-iteration at
-    the paper's size, architecture.md "Performance"). The barriers keep XLA from folding
-    the transposes back into the slow form; each element is the same sum of products."""
+    axes far slower than this layout (at the paper's size 0.5 against 0.2 ms per pull
+    and seed-iteration, ``results/evidence/profile-main-cotangent.json``). The barriers
+    keep XLA from folding the transposes back into the slow form; each element is the
+    same sum of products."""
     bar = jax.lax.optimization_barrier
     return bar(w @ bar(a.T)).T
 
