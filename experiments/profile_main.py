@@ -89,6 +89,12 @@ VARIANTS = {
     "stacked pulls (vmap)": lambda: _patched(learning, "gradients", _stacked_gradients)}
 
 
+def _fresh(state):
+    """A copy of a chunk's (params, opt_state): a chunk takes its inputs' arrays (donated),
+    and each variant and round starts from the same state."""
+    return jax.block_until_ready(jax.tree.map(jnp.copy, state))
+
+
 def _programs(seeds: int, iterations: int):
     paper = studies.study_config(2, "paper")
     cfg = dataclasses.replace(paper, eval_every=iterations)
@@ -105,7 +111,7 @@ def _programs(seeds: int, iterations: int):
             chunk = programs.make_chunk(programs.program(cfg, cfg.main))
             call = (lambda s, start, chunk=chunk:
                     chunk(s[0], s[1], values, scene, train, keys.schedule, jnp.int32(start)))
-            out = call(state, 0)            # compiles (inside the patch: it is traced now)
+            out = call(_fresh(state), 0)    # compiles (inside the patch: it is traced now)
             out = call(out[:2], iterations)  # and the sharded inputs' second compile
             jax.block_until_ready(out)
             made[name] = (chunk, call, out[:2])
@@ -120,6 +126,7 @@ def _rates(made, seeds: int, iterations: int, rounds: int) -> dict:
     rates = {name: [] for name in made}
     for r in range(rounds):
         for name, (_, call, state) in made.items():
+            state = _fresh(state)
             t = time.perf_counter()
             jax.block_until_ready(call(state, (r + 2) * iterations))
             rates[name].append(seeds * iterations / (time.perf_counter() - t))
@@ -150,7 +157,7 @@ def _profile(made, args, seeds: int, iterations: int, top: int,
         info[m.group(1)] = (m.group(2).split("{")[0], name.group(1) if name else "")
     with tempfile.TemporaryDirectory() as tmp:
         with jax.profiler.trace(tmp, create_perfetto_trace=True):
-            jax.block_until_ready(call(state, 10 * iterations))
+            jax.block_until_ready(call(_fresh(state), 10 * iterations))
         path = glob.glob(os.path.join(tmp, "**", "*.trace.json.gz"), recursive=True)[0]
         events = json.load(gzip.open(path))["traceEvents"]
     per_op, calls = collections.Counter(), collections.Counter()

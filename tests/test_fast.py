@@ -1,5 +1,7 @@
 """The fast paths' hand-written pieces against plain autodiff: convolution + pooling,
 the closed loop's backward pass, and the seeds sharded over devices."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -98,6 +100,65 @@ def test_over_seeds_pads_and_shards():
     want = jax.lax.map(lambda x: f(x, 2.0), xs)
     for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("n, batch", [(3, None), (4, None), (5, 2), (4, 8)])
+def test_over_seeds_in_place_equals_the_map(n, batch):
+    """Each seed's new state and outputs, in place (one at a time) or batched, padded
+    over the devices or not, equal a plain map of ``f`` over the seeds; a jitted
+    program that donates the state is given it back as its output."""
+    state = {"w": jnp.arange(n * 6.0).reshape(n, 2, 3), "t": jnp.arange(n, dtype=jnp.int32)}
+    xs = jnp.linspace(0.5, 1.5, n)
+
+    def f(s, x, shared):
+        w = s["w"] * x + shared
+        return {"w": w, "t": s["t"] + 1}, (jnp.sum(w), s["t"] * 2)
+    want = jax.lax.map(lambda sx: f(sx[0], sx[1], 0.25), (state, xs))
+    run = jax.jit(lambda s, x: devices.over_seeds_in_place(f, s, x, jnp.float32(0.25), batch),
+                  donate_argnums=0)
+    got = run(jax.tree.map(jnp.copy, state), xs)
+    assert jax.tree.structure(got) == jax.tree.structure(want)
+    for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(want)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_over_seeds_in_place_holds_the_state_once():
+    """XLA's own account of the compiled programs (per device): with the state donated,
+    the in-place map's temporaries are one seed's, under the state's size, where a
+    plain map over the seeds holds another copy of every seed's state."""
+    n = 4
+    state = devices.place_runs({"w": jnp.ones((n, 256, 1024))})
+    xs = devices.place_runs(jnp.ones(n))
+
+    def f(s, x, shared):
+        w = jnp.tanh(s["w"] * x + shared)
+        return {"w": w}, jnp.sum(w)
+    in_place = lambda s, x: devices.over_seeds_in_place(f, s, x, jnp.float32(0.1))
+    mapped = lambda s, x: devices.over_seeds(lambda a, sh: f(a[0], a[1], sh), (s, x),
+                                             jnp.float32(0.1))
+    temp = {name: jax.jit(g, donate_argnums=0).lower(state, xs).compile()
+            .memory_analysis().temp_size_in_bytes for name, g in
+            (("in place", in_place), ("map", mapped))}
+    per_device = state["w"].nbytes // min(len(jax.devices()), n)
+    assert temp["in place"] < per_device <= temp["map"], temp
+
+
+def test_a_chunk_takes_its_inputs_state():
+    """A training chunk is given the runs' networks and optimizer states (donated): the
+    arrays passed in are deleted by the call, so a chunk holds one copy of them."""
+    from jcount import studies
+    cfg = dataclasses.replace(studies.study_config(2, "quick"), eval_every=1)
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, hidden3=8,
+                                                               hidden4=6))
+    keys = data.seed_keys([0, 1])
+    params = devices.place_runs(data.init_params(cfg, keys))     # as a run places them
+    opt = devices.place_runs(programs.init_opt_state(cfg, params))
+    chunk = programs.make_chunk(programs.program(cfg, cfg.main))
+    out = chunk(params, opt, programs.run_values(cfg, cfg.main, 2), render.scene_of(cfg),
+                data.training_sets(cfg, keys), keys.schedule, jnp.int32(0))
+    jax.block_until_ready(out)
+    assert all(a.is_deleted() for a in jax.tree.leaves((params, opt)))
+    assert not any(a.is_deleted() for a in jax.tree.leaves(out[:2]))
 
 
 def test_materialize_is_the_identity():

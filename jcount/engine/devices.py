@@ -52,20 +52,59 @@ def take_runs(tree, rows):
     return place_runs(jax.tree.map(lambda a: a[rows], tree))
 
 
-def over_seeds(f, xs, shared=(), batch: int | None = None):
-    """``f(x, shared)`` for every seed's slice ``x`` of ``xs`` (leading seed axis), in one
-    program: seeds sharded over the devices, ``shared`` replicated. A seed count that the
-    devices do not divide is padded with copies of the last seed, dropped afterwards."""
-    batch = SEED_BATCH if batch is None else batch
-    n = jax.tree.leaves(xs)[0].shape[0]
+def _map_in_place(f, state, xs, shared):
+    """``f(state_i, x_i, shared) -> (state_i', y_i)`` for each run ``i``, one at a time, in
+    a loop that carries every run's ``state`` and writes each run's new state over its
+    old one (``lax.map`` would hold its input and its output of every run's state, two
+    copies; here the program's donated input is its output)."""
+    n = jax.tree.leaves(state)[0].shape[0]
+    take = lambda t, i: jax.tree.map(
+        lambda a: jax.lax.dynamic_index_in_dim(a, i, 0, keepdims=False), t)
+    put = lambda t, v, i: jax.tree.map(
+        lambda a, b: jax.lax.dynamic_update_index_in_dim(a, b, i, 0), t, v)
+    y_one = jax.eval_shape(lambda s, x: f(s, x, shared)[1], take(state, 0), take(xs, 0))
+    ys = jax.tree.map(lambda y: jnp.zeros((n,) + y.shape, y.dtype), y_one)
+
+    def body(i, carry):
+        state, ys = carry
+        s, y = f(take(state, i), take(xs, i), shared)
+        return put(state, s, i), put(ys, y, i)
+    return jax.lax.fori_loop(0, n, body, (state, ys))
+
+
+def _sharded(run, args, shared):
+    """``run(args, shared)`` on each device's contiguous block of the leading run axis of
+    ``args``, in one program, ``shared`` replicated. A run count that the devices do not
+    divide is padded with copies of the last run, dropped afterwards."""
+    n = jax.tree.leaves(args)[0].shape[0]
     mesh, n_dev = _seed_mesh(n)
     if n_dev <= 1:
-        return _map_seeds(f, xs, shared, batch)
+        return run(args, shared)
     pad = -n % n_dev
     if pad:
-        xs = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]), xs)
+        args = jax.tree.map(lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, 0)]),
+                            args)
     spec = jax.sharding.PartitionSpec("seeds")
-    out = jax.shard_map(lambda x, s: _map_seeds(f, x, s, batch), mesh=mesh,
-                        in_specs=(spec, jax.sharding.PartitionSpec()), out_specs=spec,
-                        check_vma=False)(xs, shared)
+    out = jax.shard_map(run, mesh=mesh, in_specs=(spec, jax.sharding.PartitionSpec()),
+                        out_specs=spec, check_vma=False)(args, shared)
     return jax.tree.map(lambda a: a[:n], out) if pad else out
+
+
+def over_seeds(f, xs, shared=(), batch: int | None = None):
+    """``f(x, shared)`` for every seed's slice ``x`` of ``xs`` (leading seed axis), in one
+    program: seeds sharded over the devices (``_sharded``), ``shared`` replicated."""
+    batch = SEED_BATCH if batch is None else batch
+    return _sharded(lambda x, s: _map_seeds(f, x, s, batch), xs, shared)
+
+
+def over_seeds_in_place(f, state, xs, shared=(), batch: int | None = None):
+    """``f(state_i, x_i, shared) -> (state_i', y_i)`` for every seed, as ``over_seeds``
+    maps it, returning ``(states, ys)``; one seed at a time (``batch`` None or 1), every
+    seed's new state is written over its old one (``_map_in_place``), so a program that
+    donates ``state`` holds it once."""
+    batch = SEED_BATCH if batch is None else batch
+    if batch is None or batch <= 1:
+        run = lambda a, s: _map_in_place(f, a[0], a[1], s)
+    else:
+        run = lambda a, s: _map_seeds(lambda x, sh: f(x[0], x[1], sh), a, s, batch)
+    return _sharded(run, (state, xs), shared)

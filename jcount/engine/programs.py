@@ -16,7 +16,7 @@ import numpy as np
 from jcount.config import Config, NetworkConfig, StageConfig
 from jcount.config.checks import ACTIVATIONS
 from jcount.engine import evaluation, learning, optim
-from jcount.engine.devices import over_seeds
+from jcount.engine.devices import over_seeds, over_seeds_in_place
 from jcount.model import network, padding, puppet
 from jcount.model.skills import COUNTING, SKILLS, skill_id
 from jcount.runfolder.metrics import run_lengths
@@ -178,7 +178,8 @@ def make_chunk(prog: Program):
     Returns ``chunk(params, opt_state, values, scene, train, schedule_keys, start)`` ->
     ``(params, opt_state, losses [R, n, 2], skills [R, n, n_sub])``: every run it is
     given trains the whole chunk (``values.lengths``: each run's own, for Study 3's
-    schedule). A run past its own length is not given to it (``training.run_stages``)."""
+    schedule). A run past its own length is not given to it (``training.run_stages``).
+    ``params`` and ``opt_state`` are donated: the caller's arrays are deleted."""
     net, traced = prog.network, prog.traced
     fixed = jnp.asarray([skill_id(s) for s in prog.skills], jnp.int32)
 
@@ -212,14 +213,17 @@ def make_chunk(prog: Program):
                             jnp.arange(prog.eval_every))
 
     def chunk(params, opt_state, values, scene, train, keys, start):
-        def per_run(xs, shared):
-            p, o, v, tr, key = xs
+        def per_run(state, xs, shared):
+            v, tr, key = xs
             scene, start = shared
-            return one_run((p, o), v, scene, tr, key, start)
-        (params, opt_state), (ls, skills) = over_seeds(
-            per_run, (params, opt_state, values, train, keys), (scene, start), prog.batch)
+            return one_run(state, v, scene, tr, key, start)
+        (params, opt_state), (ls, skills) = over_seeds_in_place(
+            per_run, (params, opt_state), (values, train, keys), (scene, start), prog.batch)
         return params, opt_state, ls, skills
-    return jax.jit(chunk)
+    # the runs' networks and optimizer states are donated to the chunk's outputs, so a
+    # chunk holds one copy of them, not two (the caller gives arrays of its own:
+    # ``training.run_stages``)
+    return jax.jit(chunk, donate_argnums=(0, 1))
 
 
 def init_opt_state(cfg: Config, params):

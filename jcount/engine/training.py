@@ -143,6 +143,7 @@ def _evaluate_point(evaluate, live: _Live, scene, m: dict, point: int,
         with timed(clock, "evaluate", evaluate):
             m["accuracy"][rows, point, ti] = np.asarray(
                 evaluate(params, scene, test, drawn, jnp.asarray(mask), net))
+        del drawn, params, test      # not held while the next set is drawn
 
 
 class _Live(NamedTuple):
@@ -173,34 +174,60 @@ class _Live(NamedTuple):
 
 
 class _Ended(NamedTuple):
-    """The final networks and optimizer states (numpy) of runs that left ``_Live``."""
+    """The final networks (numpy) of runs that left ``_Live``. Their optimizer states
+    are not kept (``opt_state`` None): nothing trains them again, so a checkpoint
+    writes zeros in their rows (a resumed run drops them before its first chunk)."""
     rows: np.ndarray
     params: dict
-    opt_state: dict
+    opt_state: None = None
+
+
+def _split_in_place(tree: dict, keep: np.ndarray, gone: np.ndarray | None) -> dict:
+    """Replace each array of the dict tree ``tree``, in place, one at a time, by its runs
+    ``keep`` (placed on the devices); return the runs ``gone`` of each (numpy; nothing
+    where ``gone`` is None), in a tree of the same shape. Each array of every run is
+    dropped as soon as it is split, so the runs are never held twice over (the
+    caller's tree is the only holder of its arrays: a chunk's outputs)."""
+    out = {}
+    for k, a in tree.items():
+        if isinstance(a, dict):
+            out[k] = _split_in_place(a, keep, gone)
+            continue
+        if gone is not None:
+            out[k] = host_array(a[gone])
+        tree[k] = take_runs(a, keep)
+        del a
+    return out
 
 
 def _shrink(live: _Live, ended: list, active: np.ndarray) -> _Live:
-    """Move the runs of ``live`` not in ``active`` (run positions) to ``ended``, in
-    place, and return the others (the arrays of every run are not copied)."""
+    """Move the runs of ``live`` not in ``active`` (run positions) to ``ended`` and
+    return the others. The networks and optimizer states (the largest arrays) are
+    split array by array in place (``_split_in_place``: ``live``'s trees are changed),
+    so the state of every run and that of the runs that stay are not held at once;
+    the smaller fields are taken as ``_Live.take`` takes them."""
     stays = np.isin(live.rows, active)
     keep, gone = np.flatnonzero(stays), np.flatnonzero(~stays)
-    host = lambda tree: jax.tree.map(lambda a: host_array(a[gone]), tree)
-    ended.append(_Ended(live.rows[gone], host(live.params), host(live.opt_state)))
-    return live.take(keep)
+    ended.append(_Ended(live.rows[gone], _split_in_place(live.params, keep, gone)))
+    _split_in_place(live.opt_state, keep, None)
+    rest = _Live(live.rows, {}, {}, *live[3:]).take(keep)
+    return rest._replace(params=live.params, opt_state=live.opt_state)
 
 
 def _all_runs(live: _Live, ended: list, field: str, n: int, lazy: bool = False):
     """Every run's ``field`` (``params`` or ``opt_state``) tree: the live runs' and the
     ended ones', leaf by leaf. ``lazy``: each leaf a function that makes it (a
-    checkpoint writes one leaf at a time), else arrays placed on the devices."""
+    checkpoint writes one leaf at a time), else arrays placed on the devices. Rows
+    of a field an ended run does not keep are zeros (``_Ended``)."""
     tree = getattr(live, field)
     if not ended:
         return tree
-    parts = [(e.rows, getattr(e, field)) for e in ended] + [(live.rows, tree)]
+    parts = [(e.rows, getattr(e, field)) for e in ended if getattr(e, field) is not None]
+    parts.append((live.rows, tree))
 
     def leaf(*leaves):
         def make():
-            out = np.empty((n,) + leaves[0].shape[1:], leaves[0].dtype)
+            out = np.zeros((n,) + leaves[0].shape[1:], leaves[0].dtype)
             for (rows, _), a in zip(parts, leaves):
                 out[rows] = host_array(a)
             return out
@@ -238,7 +265,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
     if resume:
         params = resume.params
-    params = place_runs(params)
+    # a copy of the caller's networks: the chunks take their inputs' arrays (donated)
+    params = place_runs(jax.tree.map(jnp.copy, params))
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
