@@ -105,8 +105,8 @@ def test_over_seeds_pads_and_shards():
 @pytest.mark.parametrize("n, batch", [(3, None), (4, None), (5, 2), (4, 8)])
 def test_over_seeds_in_place_equals_the_map(n, batch):
     """Each seed's new state and outputs, in place (one at a time) or batched, padded
-    over the devices or not, equal a plain map of ``f`` over the seeds; a jitted
-    program that donates the state is given it back as its output."""
+    over the devices or not, equal a plain map of ``f`` over the seeds, inside a
+    jitted program that donates the state."""
     state = {"w": jnp.arange(n * 6.0).reshape(n, 2, 3), "t": jnp.arange(n, dtype=jnp.int32)}
     xs = jnp.linspace(0.5, 1.5, n)
 

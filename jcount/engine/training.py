@@ -175,11 +175,10 @@ class _Live(NamedTuple):
 
 class _Ended(NamedTuple):
     """The final networks (numpy) of runs that left ``_Live``. Their optimizer states
-    are not kept (``opt_state`` None): nothing trains them again, so a checkpoint
-    writes zeros in their rows (a resumed run drops them before its first chunk)."""
+    are not kept: nothing trains them again, so a checkpoint writes zeros in their
+    rows (a resumed run drops them before its first chunk)."""
     rows: np.ndarray
     params: dict
-    opt_state: None = None
 
 
 def _split_in_place(tree: dict, keep: np.ndarray, gone: np.ndarray | None) -> dict:
@@ -218,11 +217,11 @@ def _all_runs(live: _Live, ended: list, field: str, n: int, lazy: bool = False):
     """Every run's ``field`` (``params`` or ``opt_state``) tree: the live runs' and the
     ended ones', leaf by leaf. ``lazy``: each leaf a function that makes it (a
     checkpoint writes one leaf at a time), else arrays placed on the devices. Rows
-    of a field an ended run does not keep are zeros (``_Ended``)."""
+    of a field an ended run does not keep (``opt_state``) are zeros (``_Ended``)."""
     tree = getattr(live, field)
     if not ended:
         return tree
-    parts = [(e.rows, getattr(e, field)) for e in ended if getattr(e, field) is not None]
+    parts = [(e.rows, e.params) for e in ended] if field == "params" else []
     parts.append((live.rows, tree))
 
     def leaf(*leaves):
