@@ -65,3 +65,33 @@ def _unroll_threefry() -> bool:
                       f"with this JAX ({e}); random numbers are the same, drawn more "
                       f"slowly", RuntimeWarning, stacklevel=3)
         return False
+
+
+def _malloc_trim():
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):     # not glibc (macOS, musl): nothing to call
+        return None
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    return trim
+
+
+_TRIM = []
+
+
+def release_freed_memory() -> bool:
+    """Give the system back the memory the C allocator keeps after XLA frees it (glibc's
+    ``malloc_trim(0)``: the free pages of every arena, not only each heap's top); False
+    where the C library has no such call. XLA:CPU takes its buffers from ``malloc``,
+    whose arenas keep what was freed for their next allocations: a training's resident
+    set ran 1.2-2 GB over its live arrays (architecture.md "Memory"). It changes no
+    result, only where the next allocation's pages come from."""
+    if not _TRIM:
+        _TRIM.append(_malloc_trim())
+    if _TRIM[0] is None:
+        return False
+    _TRIM[0](0)
+    return True

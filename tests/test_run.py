@@ -416,17 +416,25 @@ def test_runs_that_reach_their_length_leave_the_program(cache, tmp_path):
     ended ones' final state aside. The networks it returns are, bit for bit, those of
     each length trained alone (L = 2's after its 2 iterations); a kill after the ended
     runs left (a checkpoint written from the two parts) resumes to the same networks
-    and metrics, and the checkpoint holds every run's state at that chunk."""
+    and metrics, and the checkpoint holds every run's state at that chunk. Given each
+    seed's network once and each run's row of it (``rows``, as ``train_main`` gives
+    them), it trains the same runs to the same bits."""
     cfg = tiny(lengths=(2, 6), main=6)
     stage = run.program_stage(cfg.main, (2, 6))
     seeds, runs = [0, 1], run.study_runs(stage, [0, 1])
     assert runs == [0, 0, 1, 1]
-    p0 = data.init_params(cfg, data.seed_keys(seeds))
-    p0 = jax.tree.map(lambda a: jnp.repeat(a, 2, axis=0), p0)
+    per_seed = data.init_params(cfg, data.seed_keys(seeds))
+    p0 = jax.tree.map(lambda a: jnp.repeat(a, 2, axis=0), per_seed)
     kw = dict(digest="d", progress=False)
     offset = len(cfg.pretraining)
     whole, m = training.run_stages(cfg, (stage,), offset, runs, p0,
                                    ckpt_path=tmp_path / "a.npz", **kw)
+    by_rows, m_rows = training.run_stages(cfg, (stage,), offset, runs, per_seed,
+                                          rows=np.array([0, 0, 1, 1]),
+                                          ckpt_path=tmp_path / "r.npz", **kw)
+    for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(by_rows)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(m[stage.name]["accuracy"], m_rows[stage.name]["accuracy"])
     for L, rows in ((2, [0, 2]), (6, [1, 3])):
         alone = run.program_stage(cfg.main, (L,))
         p, _ = training.run_stages(cfg, (alone,), offset, seeds,

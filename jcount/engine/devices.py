@@ -32,18 +32,37 @@ def _seed_mesh(n: int):
     return jax.sharding.Mesh(np.asarray(devices[:n_dev]), ("seeds",)), n_dev
 
 
-def place_runs(tree):
-    """Put arrays with a leading run axis where ``over_seeds`` leaves its outputs (one
-    contiguous shard per device), so that a program's first call sees the same input
-    layout as the later ones and compiles once, not twice."""
+def _run_sharding(tree):
+    """Where ``place_runs`` puts ``tree``'s arrays (leading run axis): one contiguous
+    shard per device; None where they stay as they are (no arrays, one device, or a
+    run count the devices do not divide)."""
     if not jax.tree.leaves(tree):            # e.g. plain SGD's empty state
-        return tree
+        return None
     n = jax.tree.leaves(tree)[0].shape[0]
     mesh, n_dev = _seed_mesh(n)
     if n_dev <= 1 or n % n_dev:
-        return tree
-    return jax.device_put(tree, jax.sharding.NamedSharding(
-        mesh, jax.sharding.PartitionSpec("seeds")))
+        return None
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seeds"))
+
+
+def place_runs(tree):
+    """Put arrays with a leading run axis where ``over_seeds`` leaves its outputs (one
+    contiguous shard per device), so that a program's first call sees the same input
+    layout as the later ones and compiles once, not twice. Numpy arrays go to their
+    shards straight from the host."""
+    sharding = _run_sharding(tree)
+    if sharding is None:
+        return jax.tree.map(jnp.asarray, tree)
+    return jax.device_put(tree, sharding)
+
+
+def make_runs(f, *args):
+    """``f(*args)``, a tree of arrays with a leading run axis, made where ``place_runs``
+    puts them: one program writes each output in its shards. A fresh state made on one
+    device and then placed (an optimizer's zeros, a copy of the networks) is held
+    twice for a moment: at a length-search program's start that was 1.4 GB, the
+    peak of the whole paper (``experiments/memory_loop.py``)."""
+    return jax.jit(f, out_shardings=_run_sharding(jax.eval_shape(f, *args)))(*args)
 
 
 def take_runs(tree, rows):

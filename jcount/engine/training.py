@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
+from functools import partial
 from pathlib import Path
 from typing import NamedTuple
 
@@ -18,11 +19,12 @@ from jcount import JcountError
 from jcount.config import Config, StageConfig
 from jcount.engine.checkpoints import Checkpoint, write_checkpoint
 from jcount.engine.data import seed_keys, test_sets, training_sets
-from jcount.engine.devices import SEED_BATCH, place_runs, take_runs
+from jcount.engine.devices import SEED_BATCH, make_runs, place_runs, take_runs
 from jcount.engine.programs import (RunValues, init_opt_state, make_chunk,
                                     make_evaluate, program, render_tests, run_values)
 from jcount.io import host_array
 from jcount.model.skills import COUNTING
+from jcount.platform import release_freed_memory
 from jcount.runfolder.metrics import TEST_SETS, empty_metrics, select
 from jcount.scene import render
 
@@ -120,6 +122,8 @@ def _evaluate_point(evaluate, live: _Live, scene, m: dict, point: int,
     lengths = m["lengths"][live.rows]
     active, last = it <= lengths, it == lengths
     ends_only = stage.search is not None and stage.search.curves == "chosen"
+    if last.any() and not last.all():
+        release_freed_memory()     # runs end here: their last sets and their leaving
     for ti, name in enumerate(TEST_SETS):
         every = not ends_only and (ti == 0 or stage.extra_sets_every_point)
         mask = active if every else last
@@ -232,7 +236,7 @@ def _all_runs(live: _Live, ended: list, field: str, n: int, lazy: bool = False):
             return out
         return make
     made = jax.tree.map(leaf, *(t for _, t in parts))
-    return made if lazy else place_runs(jax.tree.map(lambda f: jnp.asarray(f()), made))
+    return made if lazy else place_runs(jax.tree.map(lambda f: f(), made))
 
 
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
@@ -241,9 +245,11 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                seed_batch: int | None = None, values: dict[str, RunValues] | None = None,
                traced: frozenset = frozenset(),
                on_chunk=None, scene: render.Scene | None = None, clock: dict | None = None,
-               every_s: float | None = None):
+               every_s: float | None = None, rows: np.ndarray | None = None):
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
-    keys) for ``seeds`` (one per run) from ``params``; checkpoint after a chunk every
+    keys) for ``seeds`` (one per run) from ``params`` (``rows``: each run's row of it, as
+    a length search's runs share their seed's network; None: run i's is row i; a
+    resumed run starts from the checkpoint's); checkpoint after a chunk every
     ``every_s`` seconds (default ``checkpoint_every_s()``; and at a ``stop_after``).
     ``values``: each stage's traced values per run (a sweep group's, its points'
     concatenated, ``traced`` saying which network settings vary); else the config's
@@ -262,10 +268,13 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     evaluate = make_evaluate(cfg, seed_batch, traced)
     metrics = dict(resume.metrics) if resume else {}
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
+    release_freed_memory()         # what the program before freed, before this one's state
     if resume:
-        params = resume.params
-    # a copy of the caller's networks: the chunks take their inputs' arrays (donated)
-    params = place_runs(jax.tree.map(jnp.copy, params))
+        params, rows = resume.params, None
+    # the runs' own copy of the caller's networks, made once, in place: the chunks take
+    # their inputs' arrays (donated), and nothing else holds every run's
+    rows = np.arange(n) if rows is None else np.asarray(rows)
+    params = make_runs(lambda p, r: jax.tree.map(lambda a: a[r], p), params, rows)
     total = sum(s.iterations for s in stages)
     done = sum(s.iterations for s in stages[:first_stage]) + first_chunk * cfg.eval_every
     chunks_run = 0
@@ -282,8 +291,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
             stage_values = place_runs(values[stage.name])
             lengths = np.asarray(stage_values.lengths, np.int64)
             start_chunk = first_chunk if si == first_stage else 0
-            opt_state = place_runs(resume.opt_state if resume and si == first_stage
-                                   and start_chunk else init_opt_state(cfg, params))
+            opt_state = (place_runs(resume.opt_state) if resume and si == first_stage
+                         and start_chunk else make_runs(partial(init_opt_state, cfg), params))
             live = _Live(np.arange(n), params, opt_state, stage_values, train,
                          keys.schedule, test_sets(cfg, keys, stage_offset + si), {})
             del params, opt_state

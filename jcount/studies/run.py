@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jcount import JcountError
@@ -170,10 +169,10 @@ def train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
     from the same pre-trained network of its seed): the stage's metrics."""
     runs = study_runs(stage, seeds)
     k = len(runs) // len(seeds)
-    if k > 1:
-        params = jax.tree.map(lambda a: jnp.repeat(a, k, axis=0), params)
+    rows = np.repeat(np.arange(len(seeds)), k) if k > 1 else None   # each seed's k runs
     params, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
-                                 ckpt_path=ckpt_path, digest=digest, resume=ckpt, **kw)
+                                 ckpt_path=ckpt_path, digest=digest, resume=ckpt,
+                                 rows=rows, **kw)
     if not stage.search:        # one run per seed: keep its final network (jcount.cache)
         keep_final(cfg, seeds, params)
     return metrics[stage.name]

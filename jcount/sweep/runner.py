@@ -71,18 +71,18 @@ def run_group(sweep: Sweep, g: Group, ckpt_path: Path, digest: str, *,
         params, pre = cache.pretrain(sweep.configs[g.points[0]], sweep.seeds, progress=False)
         if on_chunk is not None:
             on_chunk(sum(s.iterations for s in g.config.pretraining) / k)
-        params = jax.tree.map(lambda a: jnp.concatenate([a] * k), params)
+        rows = np.tile(np.arange(len(sweep.seeds)), k)     # each point's seeds
         pre = {name: {key: v if key == "iterations" else np.concatenate([v] * k)
                       for key, v in m.items()} for name, m in pre.items()}
         stages, offset = (g.config.main,), len(g.config.pretraining)
     else:
-        params, pre = group_params(sweep, g), {}
+        params, pre, rows = group_params(sweep, g), {}, None
     resume = (checkpoints.read_checkpoint(ckpt_path, digest, runs, g.config, stages)
               if ckpt_path.exists() else None)
     _, metrics = training.run_stages(g.config, stages, offset, runs, params,
                                      ckpt_path=ckpt_path, digest=digest, resume=resume,
                                      progress=False, values=values, traced=g.traced,
-                                     on_chunk=on_chunk,
+                                     on_chunk=on_chunk, rows=rows,
                                      stop_after=stop_after)
     return {**pre, **metrics}
 
