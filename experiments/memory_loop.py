@@ -8,12 +8,14 @@ runs). With ``--before DIR`` (a checkout of an earlier commit: ``git worktree ad
 COMMIT``) each case runs again with that code, and each pair's networks and metrics are
 compared bit for bit. The runs of the longer length in the two-length program are also
 compared with the same length alone (one length per program, ``search.per_program =
-1``, would give Study 3's runs bit for bit).
+1``, would give Study 3's runs bit for bit). The networks are given as ``train_main``
+gives them to each code: one row per seed and each run's row in ``rows`` where
+``run_stages`` takes it (a6b863a on), else each seed's row repeated for its runs.
 
     python experiments/memory_loop.py [--before DIR]
 
 writes ``results/evidence/memory-loop.json``: per case and code, the peak resident
-memory (VmHWM) and the wall time."""
+memory (VmHWM, in GB of 10^9 bytes) and the wall time."""
 from __future__ import annotations
 
 import argparse
@@ -29,7 +31,7 @@ import numpy as np
 from _common import write_result
 
 CHILD = r"""
-import dataclasses, json, sys, time
+import dataclasses, inspect, json, sys, time
 from pathlib import Path
 import jcount; jcount.configure()
 JCOUNT = str(Path(jcount.__file__).parent)
@@ -48,11 +50,15 @@ else:
 runs = run.study_runs(stage, seeds)
 params = data.init_params(cfg, data.seed_keys(seeds))
 k = len(runs) // len(seeds)
-params = jax.tree.map(lambda a: np.repeat(np.asarray(a), k, axis=0), params)
+kw = {}
+if "rows" in inspect.signature(training.run_stages).parameters:
+    kw["rows"] = np.repeat(np.arange(len(seeds)), k)       # as train_main gives them
+else:                                                     # as train_main gave them
+    params = jax.tree.map(lambda a: np.repeat(np.asarray(a), k, axis=0), params)
 t = time.perf_counter()
 p, m = training.run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
                            ckpt_path=Path(out + ".checkpoint.npz"), digest="memory",
-                           progress=False, every_s=0.0)
+                           progress=False, every_s=0.0, **kw)
 wall = time.perf_counter() - t
 arrays = {f"params/{a}/{b}": np.asarray(v) for a, leaves in p.items()
           for b, v in leaves.items()}
@@ -60,7 +66,7 @@ arrays.update({f"metrics/{k}": v for k, v in m[stage.name].items()})
 np.savez(out, **arrays)
 status = open("/proc/self/status").read()
 print(json.dumps({"runs": len(runs), "wall_s": round(wall, 1), "jcount": JCOUNT,
-                  "peak_gb": round(int(status.split("VmHWM:")[1].split()[0]) / 1e6, 2)}))
+                  "peak_gb": round(int(status.split("VmHWM:")[1].split()[0]) * 1024 / 1e9, 2)}))
 """
 
 CASES = {"study3 program of two lengths": (3, "2,4"),

@@ -60,8 +60,8 @@ def make_runs(f, *args):
     """``f(*args)``, a tree of arrays with a leading run axis, made where ``place_runs``
     puts them: one program writes each output in its shards. A fresh state made on one
     device and then placed (an optimizer's zeros, a copy of the networks) is held
-    twice for a moment: at a length-search program's start that was 1.4 GB, the
-    peak of the whole paper (``experiments/memory_loop.py``)."""
+    twice for a moment: at a length-search program's start that was the peak of the
+    whole paper (``experiments/memory_phases.py``)."""
     return jax.jit(f, out_shardings=_run_sharding(jax.eval_shape(f, *args)))(*args)
 
 
