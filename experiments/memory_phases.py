@@ -8,17 +8,17 @@ A thread reads the resident set every 3 ms and labels it with the phase the host
 in: the training function (``train_main``'s length, the pre-training, a study's
 report) and, inside it, the step of ``training.run_stages`` (a chunk and its run
 count, an evaluation, a shrink, the state's placing...). The shapes, not the lengths,
-decide what is held: at b54309a this protocol peaked at 4.72 GB, at a length-search
-program's start, and the whole paper at c546290 (``results/bench/paper_e2e``'s run
-before a6b863a) at 4.94 GB (4.60 GiB).
+decide what is held: at b54309a this protocol peaked at 4.80 GB, at a length-search
+program's start (``results/evidence/memory-phases.json``), and the whole paper at
+c546290 (``results/bench/paper_e2e``'s run before a6b863a) at 4.94 GB (4.60 GiB).
 
     python experiments/memory_phases.py [--before DIR]
 
 writes ``results/evidence/memory-phases.json``: per code, the peak resident memory
-(VmHWM, in GB of 10^9 bytes), the wall time, the highest resident set of each phase, and the phases at
-which the high-water mark rose last. With ``--before DIR`` (a checkout of an earlier
-commit) the same protocol runs with that code too, and each study's metrics are
-compared bit for bit."""
+(VmHWM, in GB of 10^9 bytes), the wall time, the highest resident set of each phase,
+and the phases at which the high-water mark rose last. With ``--before DIR`` (a
+checkout of an earlier commit) the same protocol runs with that code too, and each
+study's metrics are compared bit for bit."""
 from __future__ import annotations
 
 import argparse
