@@ -20,6 +20,7 @@ same results (tested), only more slowly on CPU.
 docs/design.md ("Performance") has the measurements behind each."""
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 
@@ -67,19 +68,17 @@ def _unroll_threefry() -> bool:
         return False
 
 
+@functools.cache
 def _malloc_trim():
+    """glibc's ``malloc_trim``, or None where the C library has none (macOS, musl)."""
     import ctypes
     import ctypes.util
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
-    except (OSError, AttributeError):     # not glibc (macOS, musl): nothing to call
+        trim = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
         return None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
     return trim
-
-
-_TRIM = []
 
 
 def release_freed_memory() -> bool:
@@ -89,9 +88,8 @@ def release_freed_memory() -> bool:
     whose arenas keep what was freed for their next allocations: a training's resident
     set ran 1.2-2 GB over its live arrays (architecture.md "Memory"). It changes no
     result, only where the next allocation's pages come from."""
-    if not _TRIM:
-        _TRIM.append(_malloc_trim())
-    if _TRIM[0] is None:
+    trim = _malloc_trim()
+    if trim is None:
         return False
-    _TRIM[0](0)
+    trim(0)
     return True

@@ -143,6 +143,40 @@ def test_over_seeds_in_place_holds_the_state_once():
     assert temp["in place"] < per_device <= temp["map"], temp
 
 
+def test_make_runs_writes_its_outputs_where_place_runs_puts_them():
+    """A fresh state made by ``make_runs`` holds ``f``'s values, laid out as
+    ``place_runs`` lays out the same arrays (so a chunk's first call does not compile
+    for another layout), for a run count the devices divide and one they do not."""
+    for n in (4, 3):
+        tree = {"w": np.arange(n * 6, dtype=np.float32).reshape(n, 2, 3)}
+        rows = np.array([0, 0, 1, 1, 2, 3][:n]) % n
+        made = devices.make_runs(lambda t, r: jax.tree.map(lambda a: a[r] * 2, t),
+                                 tree, rows)
+        np.testing.assert_array_equal(made["w"], tree["w"][rows] * 2)
+        placed = devices.place_runs({"w": jnp.asarray(tree["w"])})
+        assert made["w"].sharding.is_equivalent_to(placed["w"].sharding, 3), n
+
+
+def test_release_freed_memory_calls_glibc_and_says_so_elsewhere(monkeypatch):
+    """True where the C library is glibc (it has ``malloc_trim``), False where no
+    such call is found, and then nothing is called."""
+    import ctypes
+    import platform as host
+    from jcount import platform
+    platform._malloc_trim.cache_clear()
+    assert platform.release_freed_memory() == (host.libc_ver()[0] == "glibc")
+
+    def no_libc(*a, **k):
+        raise OSError("no such library")
+    monkeypatch.setattr(ctypes, "CDLL", no_libc)
+    platform._malloc_trim.cache_clear()
+    try:
+        assert platform.release_freed_memory() is False
+    finally:
+        monkeypatch.undo()
+        platform._malloc_trim.cache_clear()
+
+
 def test_a_chunk_takes_its_inputs_state():
     """A training chunk is given the runs' networks and optimizer states (donated): the
     arrays passed in are deleted by the call, so a chunk holds one copy of them."""

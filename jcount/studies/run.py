@@ -169,7 +169,7 @@ def train_main(cfg: Config, stage: StageConfig, seeds, params, ckpt_path: Path,
     from the same pre-trained network of its seed): the stage's metrics."""
     runs = study_runs(stage, seeds)
     k = len(runs) // len(seeds)
-    rows = np.repeat(np.arange(len(seeds)), k) if k > 1 else None   # each seed's k runs
+    rows = np.repeat(np.arange(len(seeds)), k)          # each seed's k runs
     params, metrics = run_stages(cfg, (stage,), len(cfg.pretraining), runs, params,
                                  ckpt_path=ckpt_path, digest=digest, resume=ckpt,
                                  rows=rows, **kw)
