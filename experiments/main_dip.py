@@ -65,7 +65,8 @@ def _states(params, net: NetworkConfig, scene, balls, seqs):
         frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], own,
                                 puppet)
         pre3 = network.encode(params, net, frames)
-        h4, _, gesture = network._elman_step(params, net, h4, pre3, tg.trigger)
+        h4, _, gesture = network._elman_step(params, net, h4, pre3,
+                                              network.trigger_input(net, tg.trigger))
         return h4, gesture, (network.activate(net.hidden3_activation, pre3), h4, gesture)
 
     h0 = jnp.zeros((seqs.layout.shape[0], net.hidden4), jnp.float32)

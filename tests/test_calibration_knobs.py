@@ -307,3 +307,68 @@ def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
     assert programs.stage_etas(pre, pre.pretraining[1]) == (0.002, 0.001)
     doubled = dataclasses.replace(pre, rate_scale=2.0)
     assert programs.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)
+
+
+def test_shared_warmup_ramps_the_shared_layers_alone():
+    """(it + 1) / K for the first K iterations, then exactly 1; and 1 throughout at
+    K = 0. ``apply`` scales every layer's step by it but the heads'."""
+    ramp = [float(learning.shared_scale(4, it)) for it in range(6)]
+    assert ramp == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
+    assert [float(learning.shared_scale(0, it)) for it in range(3)] == [1.0, 1.0, 1.0]
+    params = {layer: {"w": jnp.full((2,), 3.0)}
+              for layer in ("conv", "hidden3", "hidden4", "number", "gesture")}
+    step = jax.tree.map(lambda a: jnp.full_like(a, 2.0), params)
+    new = learning.apply(params, step, None, True, jnp.float32(0.25))
+    assert {layer: float(v["w"][0]) for layer, v in new.items()} == {
+        "conv": 2.5, "hidden3": 2.5, "hidden4": 2.5, "number": 1.0, "gesture": 1.0}
+    # the number layer stays where the stage does not train it
+    assert float(learning.apply(params, step, None, False, jnp.float32(0.25))
+                 ["number"]["w"][0]) == 3.0
+
+
+def test_shared_warmup_reaches_the_chunk_as_a_value():
+    """A stage's head-first start is each run's traced value (sweep points differing
+    in it share a program), and its config field is checked."""
+    from jcount import studies
+    cfg = studies.pretraining_config("quick")
+    stage = dataclasses.replace(cfg.pretraining[1], shared_warmup=300)
+    cfg = dataclasses.replace(cfg, pretraining=(cfg.pretraining[0], stage))
+    assert programs.run_values(cfg, stage, 3).warmup.tolist() == [300.0] * 3
+    assert programs.run_values(cfg, cfg.pretraining[0], 2).warmup.tolist() == [0.0] * 2
+    # one program for every length of it; none at all without one (the stage computes
+    # what it did before the knob, to the bit)
+    assert programs.program(cfg, stage) == programs.program(
+        cfg, dataclasses.replace(stage, shared_warmup=50))
+    assert programs.program(cfg, stage).ramped
+    assert not programs.program(cfg, dataclasses.replace(stage, shared_warmup=0)).ramped
+    assert "shared_warmup" in programs.VALUE_FIELDS["stage"]
+    with pytest.raises(JcountError, match="shared_warmup: must be in 0..400"):
+        dataclasses.replace(cfg, pretraining=(cfg.pretraining[0], dataclasses.replace(
+            stage, shared_warmup=401)))
+
+
+def test_trigger_value_is_the_trigger_rows_times_it(scene):
+    """The triggers on at c equal the triggers at 1 with Hidden 4's two trigger rows
+    times c (c = 2: every product and sum the same to the bit but for the rows' own
+    doubling, exact), in the plain and the fast path; the other rows see no change."""
+    params = _lively(network.init_params(jax.random.key(4), SMALL))
+    batch = _batch(key=3)
+    seqs = learning.sequences(batch)
+    balls = learning.ball_images(scene, batch.layouts)
+    h3 = SMALL.hidden3
+    scaled = dict(params, hidden4=dict(params["hidden4"],
+                                       w=params["hidden4"]["w"].at[h3:].multiply(2.0)))
+    at2 = dataclasses.replace(SMALL, trigger_value=2.0)
+    for path in ("plain", "local"):
+        run = lambda p, net: encoders.unroll(p, net, scene, balls, seqs, encoder=path)
+        a, b = run(params, at2), run(scaled, SMALL)
+        np.testing.assert_allclose(a.logits, b.logits, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(a.hand, b.hand)
+        assert not np.allclose(a.logits, run(params, SMALL).logits, atol=1e-3)
+    assert network.trigger_input(SMALL, seqs.targets.trigger) is seqs.targets.trigger
+    with pytest.raises(JcountError, match="network.trigger_value: must be > 0"):
+        Config(network=dataclasses.replace(SMALL, trigger_value=0.0))
+    keys = {Config(network=dataclasses.replace(SMALL, trigger_value=v)).pretraining_key()
+            for v in (1.0, 10.0)}
+    assert len(keys) == 2
+    assert "trigger_value" not in Config(network=SMALL).to_dict()["network"]

@@ -107,7 +107,7 @@ def _torch_model(cfg, banks):
             n = b["layout"].shape[0]
             hid = torch.zeros(n, net.hidden4)
             base = b["balls"][b["layout"]] + b["visual"][:, None, None] * line
-            trig = b["trigger"]
+            trig = b["trigger"] * net.trigger_value
             logits, gestures = [], []
             if cfg.feedback == "teacher":             # every frame known before the loop
                 frames = torch.clamp(base[:, None] + hands[b["given"]]

@@ -23,9 +23,9 @@ from jcount.scene import camera
 # field at that value out (``Config._keyed``), so every config reads as it did before
 # the field existed, whatever the field's default is now. Per part of the config.
 BEFORE = {
-    "network": {"conv_bias_init": 0.0, "trigger_init_scale": 1.0},
+    "network": {"conv_bias_init": 0.0, "trigger_init_scale": 1.0, "trigger_value": 1.0},
     "stage": {"lengths": (), "refine": 0, "lengths_per_program": 0, "puppet_errors": 0.0,
-              "search_curves": "all"},
+              "search_curves": "all", "shared_warmup": 0},
     "config": {"closed_share": 0.0, "rendering": "standard"},
 }
 # The network fields read by the initialisation alone, each at its value from before it
@@ -59,6 +59,13 @@ class NetworkConfig:
     # pointing is learned from the gesture trigger or from the visual line, which the
     # pre-training never shows apart (results/evidence/main-dip.md). 1.0: Glorot's.
     trigger_init_scale: float = 1.0
+    # The two trigger units' value when on (off is 0), an input encoding the paper leaves
+    # open ("a vector with two units"; SPEC 5a). Under Adam each weight steps about one
+    # rate whatever its input, so an input of value c moves its route's effect into
+    # Hidden 4 c times as fast: the gesture trigger's one row can then outgrow the
+    # visual line's many routes, which the main training's first batches set against it
+    # (results/evidence/stage-starts.md). 1.0: the unit vector.
+    trigger_value: float = 1.0
 
     def conv_shape(self) -> tuple[int, int]:
         """Spatial size after the valid convolution."""
@@ -124,6 +131,13 @@ class StageConfig:
     # skips a ball or points at one twice (``puppet.training_hands``); its words are
     # still the balls' count. 0: the puppet is always correct.
     puppet_errors: float = 0.0
+    # The stage's head-first start (SPEC 5a: warm-up across stages): over its first
+    # ``shared_warmup`` iterations the shared layers' step (conv, Hidden 3, Hidden 4) is
+    # the optimizer's times (it + 1) / shared_warmup, while the output layers (Number,
+    # Gesture) take their full step from the first, so a head that is new to the stage
+    # fits the features before its loss moves them (LP-FT, Kumar et al. 2022;
+    # results/evidence/stage-starts.md). 0: every layer its full step throughout.
+    shared_warmup: int = 0
 
     @property
     def n_sub_batches(self) -> int:

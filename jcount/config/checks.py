@@ -58,6 +58,9 @@ def _check_network(net) -> None:
         _check_choice(f"network.{name}", getattr(net, name), ACTIVATIONS)
     _check_number("network.conv_bias_init", net.conv_bias_init, -10, 10)
     _check_number("network.trigger_init_scale", net.trigger_init_scale, 0, 100)
+    _check_number("network.trigger_value", net.trigger_value, 0, 100)
+    if net.trigger_value == 0:
+        fail("network.trigger_value", "must be > 0: at 0 the triggers say nothing")
     if min(net.pooled_shape()) < 1:
         fail("network.pool", f"pool {net.pool} leaves no pixels after a "
                               f"{net.kernel} x {net.kernel} convolution")
@@ -102,6 +105,7 @@ def _check_stage(where: str, stage, eval_every: int) -> None:
     if stage.puppet_errors and "puppet" not in stage.skills and stage.schedule is None:
         fail(f"{where}.puppet_errors", "makes the puppet err: the stage trains no puppet "
                                         "sequences (skills or a schedule)")
+    _check_int(f"{where}.shared_warmup", stage.shared_warmup, 0, stage.iterations)
     if stage.search is not None:
         _check_search(f"{where}.search", stage, eval_every)
 

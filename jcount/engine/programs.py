@@ -60,6 +60,9 @@ class Program:
     train_batches: int
     batch: int | None = None   # how the run axis is batched (``devices.over_seeds``)
     traced: frozenset = frozenset()   # which of TRACED the runs' values set
+    ramped: bool = False       # a head-first start (its length is each run's value,
+                               # ``RunValues.warmup``); False: no step is scaled, so a
+                               # stage without one computes what it did before the knob
 
 
 class NetValues(NamedTuple):
@@ -78,6 +81,8 @@ class RunValues(NamedTuple):
     lengths: jax.Array       # [R] int32 each run's iterations (Study 3's schedule spans it)
     schedule: jax.Array      # [R, 2, 3] float32 Study 3's schedule (unused without one)
     closed_share: jax.Array  # [R] float32 a mix's share of closed-loop sequences
+    warmup: jax.Array        # [R] float32 the stage's head-first start
+                             # (``StageConfig.shared_warmup``; 0: none)
     network: NetValues
 
 
@@ -88,7 +93,7 @@ class RunValues(NamedTuple):
 ACTIVATION_FIELDS = ("conv_activation", "hidden3_activation", "hidden4_activation")
 WIDTH_FIELDS = ("hidden3", "hidden4")
 VALUE_FIELDS = {"config": ("rate_scale", "closed_share"),
-                "stage": ("eta_num", "eta_gest", "iterations"),
+                "stage": ("eta_num", "eta_gest", "iterations", "shared_warmup"),
                 "network": ACTIVATION_FIELDS}
 
 
@@ -103,7 +108,7 @@ def program(cfg: Config, stage: StageConfig, *, encoder: str = "local",
                          momentum=cfg.momentum)
     return Program(_program_network(cfg.network, traced), step, tuple(stage.skills),
                    stage.schedule is not None, stage.puppet_errors, cfg.eval_every,
-                   cfg.train_batches, batch, traced)
+                   cfg.train_batches, batch, traced, stage.shared_warmup > 0)
 
 
 def stage_etas(cfg: Config, stage: StageConfig) -> tuple[float, float]:
@@ -125,6 +130,7 @@ def run_values(cfg: Config, stage: StageConfig, n_runs: int,
         schedule=_rows(stage.schedule if stage.schedule is not None else NO_SCHEDULE,
                        jnp.float32, n_runs),
         closed_share=_rows(cfg.closed_share, jnp.float32, n_runs),
+        warmup=_rows(stage.shared_warmup, jnp.float32, n_runs),
         network=net_values(cfg, n_runs))
 
 
@@ -206,7 +212,8 @@ def make_chunk(prog: Program):
                                               lay.columns[seqs.layout], seqs.targets)
             params, opt_state, ls = learning.train_step(
                 params, opt_state, run_net, scene, batch, values.etas, prog.step,
-                grad_mask=mask, closed=closed, puppet_hand=hands)
+                grad_mask=mask, closed=closed, puppet_hand=hands,
+                shared=(learning.shared_scale(values.warmup, it) if prog.ramped else None))
             return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
         return jax.lax.scan(lambda s, i: step(s, start + i), state,

@@ -158,6 +158,14 @@ class Outputs(NamedTuple):
     hand: jax.Array      # [B, 15] int32 the hand drawn in each step's image (11 = none)
 
 
+def trigger_input(net: NetworkConfig, trigger: jax.Array) -> jax.Array:
+    """The two trigger units' input to Hidden 4: ``Targets.trigger`` (1 on, 0 off) times
+    ``net.trigger_value`` (the on-value; at 1.0 the targets' own array, untouched)."""
+    if isinstance(net.trigger_value, float) and net.trigger_value == 1.0:
+        return trigger
+    return trigger * jnp.asarray(net.trigger_value, trigger.dtype)
+
+
 def _elman_step(params: Params, net: NetworkConfig, h4, pre3, trigger):
     h3 = activate(net.hidden3_activation, pre3)
     x = jnp.concatenate([h3, trigger], axis=-1)
@@ -235,7 +243,7 @@ def unroll(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.A
         frames = render.compose(scene, balls[seqs.layout], tg.visual[:, None, None], own,
                                 puppet)
         h4, logits, gesture = _elman_step(params, net, h4, encode(params, net, frames),
-                                          tg.trigger)
+                                          trigger_input(net, tg.trigger))
         return h4, gesture, (logits, gesture)
 
     h0 = jnp.zeros((seqs.layout.shape[0], net.hidden4), params["hidden4"]["b"].dtype)

@@ -40,7 +40,7 @@ def _shape_key(cfg: Config, widths: bool) -> str:
         d["network"].pop(f, None)
     for s in list(d["pretraining"]) + ([d["main"]] if d["main"] else []):
         for f in VALUE_FIELDS["stage"]:
-            s.pop(f)
+            s.pop(f, None)
     for f in VALUE_FIELDS["config"] + LABELS:
         d.pop(f, None)
     return json.dumps(d, sort_keys=True, default=list)
@@ -62,7 +62,10 @@ def _group_config(cfgs: list[Config]) -> tuple[Config, frozenset]:
         longest = max(c.stages[i].iterations for c in cfgs)
         if len({c.stages[i].iterations for c in cfgs}) > 1:
             traced.add("lengths")
-        stages.append(dataclasses.replace(s, iterations=longest))
+        # a head-first start in any point ramps the group's program (each run its own
+        # length, 0 for none: ``programs.Program.ramped``)
+        warmup = max(c.stages[i].shared_warmup for c in cfgs)
+        stages.append(dataclasses.replace(s, iterations=longest, shared_warmup=warmup))
     n_pre = len(first.pretraining)
     cfg = dataclasses.replace(first, network=net, pretraining=tuple(stages[:n_pre]),
                               main=stages[n_pre] if first.main is not None else None)

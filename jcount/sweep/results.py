@@ -13,7 +13,7 @@ from jcount.findings.analysis import mean_ci
 from jcount.io import read_json
 from jcount.model.skills import SKILLS
 from jcount.runfolder.metrics import select
-from jcount.sweep.spec import SCORES, Sweep
+from jcount.sweep.spec import KEPT, SCORES, Sweep
 
 def point_scores(metrics: dict, stages: list[str], eval_every: int, score: str
                  ) -> np.ndarray:
@@ -25,6 +25,13 @@ def point_scores(metrics: dict, stages: list[str], eval_every: int, score: str
                        for name in sc.lowest_of], axis=0)
     stage = stages[sc.stage]
     lengths = np.asarray(metrics[stage]["lengths"])
+    if sc.window:
+        acc = metrics[stage]["accuracy"]                     # [R, P, set, skill, n, metric]
+        n = min(sc.window // eval_every, acc.shape[1] - 1)
+        at = acc[:, 1:n + 1]
+        low = np.min([select(at, metric=m)[:, :, SKILLS.index(s)].mean(-1)
+                      for s, m in KEPT], axis=0)             # [R, n]
+        return low.mean(axis=1) if sc.over_window == "mean" else low.min(axis=1)
     if sc.loss is not None:
         loss = metrics[stage]["loss"][..., sc.loss]          # [R, iterations]
         return np.asarray([loss[r, L - eval_every:L].mean() for r, L in enumerate(lengths)])

@@ -31,11 +31,20 @@ class Score(NamedTuple):
     loss: int | None = None         # 0: number, 1: gesture (a loss score)
     stage: int = -1                 # which stage run: -1 the last, 0 the first
     lowest_of: tuple[str, ...] = () # the lowest of these scores (per run)
+    # > 0: skills 1-3 kept through the stage's first ``window`` iterations: at each of its
+    # evaluations after 0 up to ``window``, the lowest of ``KEPT``'s accuracies; then
+    # their mean over those evaluations ("mean") or their lowest ("min")
+    window: int = 0
+    over_window: str = "mean"
 
     @property
     def higher_is_better(self) -> bool:
         return self.loss is None
 
+
+# What the paper says stays "close to 100 %" through the main trainings (SPEC 5a's
+# precondition): pointing's gesture, recitation's and do-nothing's words, per sequence.
+KEPT = (("pointing", "gesture"), ("recitation", "number"), ("do_nothing", "number"))
 
 SCORES = {
     "pointing": Score("pointing gesture accuracy", ("pointing",), "gesture"),
@@ -58,6 +67,14 @@ SCORES = {
                           "(number and gesture) after the last",
                           lowest_of=("pointing_first", "pointing", "recitation",
                                      "do_nothing", "do_nothing_gesture")),
+    # calibration phase 5 (decisions.md "Calibration"): the stage starts' dip, from the
+    # precondition's skills alone (never skills 4-6)
+    "kept": Score("skills 1-3 kept through the first 500 iterations: the mean over the "
+                  "evaluations at 50..500 of the lowest of pointing's gesture and "
+                  "recitation's and do-nothing's words", window=500),
+    "kept_lowest": Score("skills 1-3 kept through the first 500 iterations: the lowest "
+                         "of pointing's gesture and recitation's and do-nothing's words "
+                         "at any evaluation at 50..500", window=500, over_window="min"),
 }
 
 _SWEEP_KEYS = {"description", "base", "scale", "seeds", "stages", "score", "pad",

@@ -100,7 +100,7 @@ def loop_inputs(params, net, scene, balls, seqs, encoder, pairs: bool):
     a3 = activate(net.hidden3_activation, pre3)
     w4 = params["hidden4"]["w"]
     G = a3 @ w4[:h3]                                                       # [rows, h4]
-    c = tg.trigger @ w4[h3:] + params["hidden4"]["b"]                      # [B, h4]
+    c = network.trigger_input(net, tg.trigger) @ w4[h3:] + params["hidden4"]["b"]  # [B, h4]
     row0 = seqs.layout * N_VARIANTS + tg.visual.astype(jnp.int32) * N_HANDS
     pair0 = n_layouts * N_VARIANTS + seqs.layout * len(PAIRS) if pairs else None
     return G, c, row0, pair0
