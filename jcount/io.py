@@ -2,6 +2,7 @@
 TOML, JSON and .npz with errors that name the file, and JSON-safe values."""
 from __future__ import annotations
 
+import errno
 import fcntl
 import math
 import os
@@ -96,12 +97,44 @@ def exclusive(path: str | os.PathLike, what: str):
         os.close(fd)                    # releases the lock
 
 
+# What a file is, by its name, for the message of a write the disk refused.
+_WHAT = (("checkpoint", "a checkpoint"), ("config.toml", "the run's config"),
+         ("metrics.npz", "the run's metrics"), ("summary.json", "the run's summary"))
+_FULL = (errno.ENOSPC, errno.EDQUOT)
+
+
+def _what(path: Path) -> str:
+    for part, what in _WHAT:
+        if part in path.name:
+            return what
+    if path.parent.parent.name == "final":
+        return "a final network (the cache)"
+    if path.parent.parent.name == "pretrained":
+        return "a pre-trained network (the cache)"
+    return "a result"
+
+
+def disk_full(path: Path, e: OSError) -> JcountError:
+    """The one-line error of a write the disk refused (full, or over a quota)."""
+    return JcountError(
+        f"the disk is full: could not write {_what(path)}, {path} ({e.strerror}); "
+        f"nothing was half-written (what was there before is as it was): free some space "
+        f"and run the same command with --resume to continue")
+
+
 @contextmanager
 def atomic_path(path: str | os.PathLike):
     """Yield a temporary path beside ``path`` (same suffix) and move it onto ``path`` only
-    when the block succeeds; on failure the temporary file is removed."""
+    when the block succeeds; on failure the temporary file is removed. A full disk is a
+    ``JcountError`` naming the file (``disk_full``)."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix,
+                                   dir=path.parent)
+    except OSError as e:
+        if e.errno in _FULL:
+            raise disk_full(path, e) from None
+        raise
     os.close(fd)
     try:
         yield Path(tmp)
@@ -109,6 +142,11 @@ def atomic_path(path: str | os.PathLike):
         # gets (0666 less the umask), so others on a shared machine can read it
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        if e.errno in _FULL:
+            raise disk_full(path, e) from None
+        raise
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -208,3 +208,27 @@ def test_a_study_number_is_an_integer(tmp_path, capsys, value):
     assert cli.main(["study", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "study: unknown study" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("text, quick_main", [
+    ("[main]\niterations = 150\n", 150),                     # its own value wins
+    ("[main]\neta_num = 0.002\n", 800),                      # unset: the inherited quick
+    ("[main]\niterations = 150\n[quick]\nmain = 100\n", 100), # its own quick wins
+])
+def test_a_study_files_own_values_win_over_the_inherited_quick(tmp_path, text, quick_main):
+    from jcount import studies
+    path = tmp_path / "mine.toml"
+    path.write_text("extends = 2\n" + text)
+    assert studies.study_config(str(path), "quick").main.iterations == quick_main
+    paper = studies.study_config(str(path), "paper").main.iterations
+    assert paper == (150 if "iterations" in text else 2000)
+    assert studies.study_config(str(path), "quick").pretraining[0].iterations == 800
+
+
+def test_extends_of_no_study_names_no_file():
+    from jcount import JcountError, studies
+    with pytest.raises(JcountError) as e:
+        studies.check_study(7, "mine.toml: extends")
+    assert str(e.value).endswith("known: 1, 2, 3")
+    with pytest.raises(JcountError, match=r"\(or a study \.toml file\)"):
+        studies.check_study("7")

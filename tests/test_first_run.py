@@ -279,3 +279,34 @@ def test_too_many_seeds_are_refused_before_anything_is_written(tmp_path, capsys,
     err = capsys.readouterr().err
     assert "100000 seeds" in err and "GB" in err and "--seeds" in err
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name, what", [("config.toml", "the run's config"),
+                                        ("metrics.npz", "the run's metrics")])
+def test_a_full_disk_is_one_line_naming_the_file(tmp_path, monkeypatch, name, what):
+    """A write the disk refuses (ENOSPC while writing, or on making the temporary file)
+    is a JcountError naming the file, what it is and --resume; what was there before
+    stays, and no temporary file is left."""
+    import errno
+    from jcount import JcountError, io
+    path = tmp_path / name
+    path.write_text("before")
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    with pytest.raises(JcountError) as e:
+        with io.atomic_path(path) as tmp:
+            tmp.write_text("half")
+            full()
+    message = str(e.value)
+    assert "\n" not in message and str(path) in message and what in message
+    assert "--resume" in message and "No space left on device" in message
+    assert path.read_text() == "before" and sorted(tmp_path.iterdir()) == [path]
+    monkeypatch.setattr(io.tempfile, "mkstemp", full)
+    with pytest.raises(JcountError, match="the disk is full"):
+        io.save_npz(tmp_path / "final" / "abc" / "seed-0.npz", {"a": np.zeros(2)})
+    # any other error is not called a full disk
+    monkeypatch.undo()
+    with pytest.raises(PermissionError):
+        with io.atomic_path(path):
+            raise PermissionError(errno.EACCES, "Permission denied")

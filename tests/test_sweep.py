@@ -326,3 +326,42 @@ def test_conv_bias_inits_share_a_program_and_keep_their_own_start():
     biases = np.asarray(runner.group_params(s, g)["conv"]["b"])
     want = [s.configs[i].network.conv_bias_init for i in g.points]
     np.testing.assert_array_equal(biases, np.repeat(np.float32(want), 7).reshape(4, 7))
+
+
+def test_kept_scores_by_hand():
+    """"kept": per run, the mean over the evaluations at 50..500 of the lowest of
+    pointing's gesture and recitation's and do-nothing's words; "kept_lowest" their
+    lowest. Iteration 0 and evaluations past 500 are not read, nor any other skill,
+    metric or test set."""
+    from jcount.model.skills import SKILLS
+    from jcount.runfolder.metrics import METRICS, TEST_SETS
+    from jcount.sweep.results import point_scores
+    acc = np.ones((2, 13, len(TEST_SETS), len(SKILLS), 10, len(METRICS)))
+    g, w = METRICS.index("gesture"), METRICS.index("number")
+    acc[0, 0] = 0.0                                         # iteration 0: not read
+    acc[0, 12] = 0.0                                        # iteration 600: not read
+    acc[0, 1, 0, SKILLS.index("pointing"), :, g] = 0.2      # at 50
+    acc[0, 2, 0, SKILLS.index("recitation"), :5, w] = 0.0   # at 100: half the numerosities
+    acc[0, 3, 0, SKILLS.index("pointing"), :, w] = 0.0      # pointing's words: not kept
+    acc[0, 4, 0, SKILLS.index("count_point"), :, :] = 0.0   # skills 4-6: never scored
+    acc[0, 5, 1, SKILLS.index("pointing"), :, g] = 0.0      # the close set: not read
+    acc[1, 10, 0, SKILLS.index("do_nothing"), :, w] = 0.7   # at 500: the last one read
+    metrics = {"main": {"accuracy": acc, "lengths": np.array([600, 600])}}
+    kept = point_scores(metrics, ["main"], 50, "kept")
+    np.testing.assert_allclose(kept, [(0.2 + 0.5 + 8) / 10, (9 + 0.7) / 10])
+    np.testing.assert_allclose(point_scores(metrics, ["main"], 50, "kept_lowest"),
+                               [0.2, 0.7])
+
+
+def test_calibration5_scores_both_studies_from_one_pretraining():
+    """Its points: the trigger on-value (a program each) x the recitation start's
+    head-first length (a traced value: one ramped program) x Study 1's and Study 2's
+    main skills, which share each point's pre-training."""
+    from pathlib import Path
+    s = sweep.load_sweep(Path(__file__).parents[1] / "sweeps" / "calibration5.toml")
+    assert len(s.points) == 12 and len(s.groups) == 6
+    assert len({c.pretraining_key() for c in s.configs}) == 6
+    for g in s.groups:
+        warmups = {s.configs[i].pretraining[1].shared_warmup for i in g.points}
+        assert warmups == {0, 300} and g.config.pretraining[1].shared_warmup == 300
+    assert {c.main.iterations for c in s.configs} == {500}

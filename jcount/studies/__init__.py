@@ -45,8 +45,9 @@ def check_study(study, where: str = "") -> int:
         number = int(study)
     if number not in STUDIES:
         at = f"{where}: " if where else ""
-        raise JcountError(f"{at}unknown study {study!r}; known: 1, 2, 3 (or a study "
-                          f".toml file)")
+        # a file's field names a study by its number alone; an argument may be a file
+        also = "" if where else " (or a study .toml file)"
+        raise JcountError(f"{at}unknown study {study!r}; known: 1, 2, 3{also}")
     return number
 
 
@@ -83,7 +84,8 @@ def pretraining_config(scale: str = "paper", **overrides) -> Config:
 def study_file(study) -> tuple[str, dict]:
     """(where, contents) of study ``study``: 1, 2, 3 or the path of a study file. A file
     with ``extends = N`` is study N's file with this file's values on top (its tables
-    merged key by key)."""
+    merged key by key); a value the file sets itself wins at every scale: the
+    inherited ``[quick]`` shortens only what the file leaves unset (``_inherited_quick``)."""
     if isinstance(study, (str, Path)) and str(study).endswith(".toml"):
         path = Path(study)
         data = read_toml(path, "study file")
@@ -91,12 +93,28 @@ def study_file(study) -> tuple[str, dict]:
             data = dict(data)
             n = check_study(data.pop("extends"), f"{path}: extends")
             base = _packaged(f"study{n}.toml")
+            own = data
             data = {**base, **data, **{k: {**base[k], **data[k]} for k in data
                                        if isinstance(data[k], dict) and
                                        isinstance(base.get(k), dict)}}
+            data["quick"] = _inherited_quick(base.get("quick", {}), own)
         return str(path), data
     n = check_study(study)
     return f"study{n}.toml", _packaged(f"study{n}.toml")
+
+
+def _inherited_quick(quick: dict, own: dict) -> dict:
+    """The quick table a study file that extends another reads: the base's, but for the
+    values the file sets itself (``[main] iterations``, its search's ``lengths`` and
+    ``refine``), which its quick scale keeps, and with the file's own ``[quick]`` on
+    top."""
+    main = own.get("main", {}) if isinstance(own.get("main"), dict) else {}
+    search = main.get("search", {}) if isinstance(main.get("search"), dict) else {}
+    set_by_file = {"main": "iterations" in main, "lengths": "lengths" in search,
+                   "refine": "refine" in search}
+    kept = {k: v for k, v in quick.items() if not set_by_file.get(k, False)}
+    own_quick = own.get("quick", {})
+    return {**kept, **own_quick} if isinstance(own_quick, dict) else own_quick
 
 
 def study_config(study, scale: str = "paper", **overrides) -> Config:
