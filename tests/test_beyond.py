@@ -298,9 +298,22 @@ def test_beyond_bad_inputs(tiny_run, tmp_path, capsys, monkeypatch):
     fake = tmp_path / "fake.npz"
     np.savez(fake, **other)
     monkeypatch.setattr(cache, "final_file", lambda cfg, s: fake)
-    with pytest.raises(JcountError, match="do not give its recorded accuracies"):
+    with pytest.raises(JcountError, match=r"seed 0 \(.*fake.npz\) does not give .*recorded "
+                                          r"accuracies: \d+ of 300 differ"):
         beyond.final_networks(run_, "x")
     monkeypatch.undo()
+    # the run's own network, its recorded accuracies as another CPU's rounding leaves
+    # them (1 ulp off, and up to float32's bound): it opens
+    import dataclasses
+    acc = run_.main["accuracy"].copy()
+    acc[:, -1, 0] = np.nextafter(acc[:, -1, 0], np.asarray(2.0, acc.dtype))
+    with_acc = lambda a: dataclasses.replace(run_, metrics={
+        **run_.metrics, run_.config.main.name: {**run_.main, "accuracy": a}})
+    beyond.final_networks(with_acc(acc), "x")
+    # one decision of one step moved: refused
+    acc[0, -1, 0, 3, 4, 4] += 1 / (15 * run_.config.test_batches)
+    with pytest.raises(JcountError, match="1 of 300 differ"):
+        beyond.final_networks(with_acc(acc), "x")
     search = analysis.Run(tmp_path, tiny(study=3), [0], {}, {})
     with pytest.raises(JcountError, match="length search: it keeps no final networks"):
         beyond.check_run(search)

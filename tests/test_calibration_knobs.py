@@ -372,3 +372,12 @@ def test_trigger_value_is_the_trigger_rows_times_it(scene):
             for v in (1.0, 10.0)}
     assert len(keys) == 2
     assert "trigger_value" not in Config(network=SMALL).to_dict()["network"]
+
+
+def test_optimizer_names_are_one_registry_that_refuses_the_unknown():
+    from jcount.config import checks
+    assert tuple(optim.OPTIMIZERS) == checks.OPTIMIZERS
+    assert optim.of("adam").per_loss and not optim.of("sgd").per_loss
+    assert optim.of("sgd", 0.9).init({"w": jnp.zeros(2)})["velocity"]["w"].shape == (2,)
+    with pytest.raises(ValueError, match="unknown optimizer 'rmsprop'; known: sgd, adam"):
+        optim.of("rmsprop")

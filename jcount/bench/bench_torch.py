@@ -159,7 +159,9 @@ def _optimizers(cfg, model, eps: float = 1e-7, fused: bool = False):
         make = lambda lr: torch.optim.Adam(model.parameters(), lr=lr, betas=ADAM[:2],
                                            eps=eps, fused=fused)
         return [(make(eta_num), 0), (make(eta_gest), 1)]
-    return [(torch.optim.SGD(model.parameters(), lr=1.0, momentum=cfg.momentum), None)]
+    if cfg.optimizer == "sgd":
+        return [(torch.optim.SGD(model.parameters(), lr=1.0, momentum=cfg.momentum), None)]
+    raise ValueError(f"the PyTorch loop has no optimizer {cfg.optimizer!r} (sgd, adam)")
 
 
 def _step(cfg, model, losses, opts, b):

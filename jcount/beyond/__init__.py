@@ -70,12 +70,28 @@ def final_networks(run: analysis.Run, rerun: str, seeds=None):
     acc = programs.make_evaluate(cfg)(params, scene, test, programs.render_tests()(
         scene, test), jnp.ones(len(seeds), bool), programs.net_values(cfg, len(seeds)))
     recorded = run.main["accuracy"][[run.seeds.index(s) for s in seeds], -1, 0]
-    if not np.array_equal(np.asarray(acc), recorded):
-        raise JcountError(
-            f"the cached final networks of {run.path} do not give its recorded "
-            f"accuracies (another run of the same config and seeds?): delete "
-            f"{cache.final_file(cfg, seeds[0]).parent} and rerun: {rerun}")
+    tol = accuracy_tolerance(cfg.test_batches)
+    for i, s in enumerate(seeds):
+        diff = np.abs(np.asarray(acc[i], np.float64) - recorded[i])
+        if not np.all(diff <= tol):
+            path = cache.final_path(cfg, s, run.path)
+            raise JcountError(
+                f"the final network of seed {s} ({path}) does not give {run.path}'s "
+                f"recorded accuracies: {int((diff > tol).sum())} of {diff.size} differ, "
+                f"by up to {diff.max():.3g} (float32 rounding on another CPU moves them "
+                f"by at most {tol:.1g}); it is another run's network: delete {path} and "
+                f"make it again: {rerun}")
     return params
+
+
+def accuracy_tolerance(test_batches: int) -> float:
+    """How far two correct evaluations of one network may differ on another CPU: each
+    accuracy is a float32 mean of ``test_batches`` values in [0, 1], whose rounding
+    (summed in any order, then divided) stays within test_batches * 2^-24 of the exact
+    mean, so two of them within twice that; any other network moves a decision, and so
+    an accuracy by at least 1 / (15 * test_batches) (one step of one sequence), 1e4 times
+    more at the paper's 50 batches."""
+    return 2 * test_batches * 2.0 ** -24
 
 
 def main_test_set(cfg, seeds) -> Layouts:

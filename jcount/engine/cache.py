@@ -105,7 +105,7 @@ def kept_file(run_dir: str | Path, seed: int) -> Path:
     return Path(run_dir) / KEPT / f"seed-{seed}.npz"
 
 
-def _final_path(cfg: Config, seed: int, run_dir: str | Path | None) -> Path:
+def final_path(cfg: Config, seed: int, run_dir: str | Path | None) -> Path:
     """Where seed ``seed``'s final network is: the cache, else the run folder's own."""
     path = final_file(cfg, seed)
     if not path.exists() and run_dir is not None and kept_file(run_dir, seed).exists():
@@ -114,7 +114,7 @@ def _final_path(cfg: Config, seed: int, run_dir: str | Path | None) -> Path:
 
 
 def missing_final(cfg: Config, seeds, run_dir: str | Path | None = None) -> list[int]:
-    return [int(s) for s in seeds if not _final_path(cfg, int(s), run_dir).exists()]
+    return [int(s) for s in seeds if not final_path(cfg, int(s), run_dir).exists()]
 
 
 def load_final(cfg: Config, seeds, rerun: str = "", run_dir: str | Path | None = None):
@@ -129,7 +129,7 @@ def load_final(cfg: Config, seeds, rerun: str = "", run_dir: str | Path | None =
             f"the final networks of seeds {_ranges(missing)} are not in {where}{kept}"
             + (f"; make them with: {rerun}" if rerun else ""))
     one = _one_seed_shapes(cfg)
-    paths = [_final_path(cfg, int(s), run_dir) for s in seeds]
+    paths = [final_path(cfg, int(s), run_dir) for s in seeds]
     per_seed = [unflatten_params(
         load_npz(p, "final network", "delete it and rerun the study to make it again"),
         one, where=f"final network {p}") for p in paths]

@@ -77,6 +77,14 @@ def adam() -> Optimizer:
     return Optimizer(True, init, update)
 
 
+# The optimizers by the name a config gives (``Config.optimizer``; config.checks'
+# OPTIMIZERS lists the same names, tested): each makes its pair from the momentum.
+OPTIMIZERS = {"sgd": sgd, "adam": lambda momentum=0.0: adam()}
+
+
 def of(name: str, momentum: float = 0.0) -> Optimizer:
-    """The optimizer a config names (``Config.optimizer``, ``Config.momentum``)."""
-    return adam() if name == "adam" else sgd(momentum)
+    """The optimizer a config names (``Config.optimizer``, ``Config.momentum``); an
+    unknown name is refused, never read as another."""
+    if name not in OPTIMIZERS:
+        raise ValueError(f"unknown optimizer {name!r}; known: {', '.join(OPTIMIZERS)}")
+    return OPTIMIZERS[name](momentum)
