@@ -310,3 +310,31 @@ def test_a_full_disk_is_one_line_naming_the_file(tmp_path, monkeypatch, name, wh
     with pytest.raises(PermissionError):
         with io.atomic_path(path):
             raise PermissionError(errno.EACCES, "Permission denied")
+
+
+@pytest.mark.parametrize("case", ["study1 config", "shorter main", "digest"])
+def test_report_refuses_metrics_of_another_config_without_a_summary(tmp_path, capsys, case):
+    """No summary.json to compare: the metrics themselves say what made them (their
+    digest where they carry one; every file's evaluation points and sub-batches)."""
+    import dataclasses
+    from jcount.runfolder import files
+    run_dir = tmp_path / "mixed"
+    shutil.copytree(ROOT / "results" / "study2", run_dir)
+    (run_dir / "summary.json").unlink()
+    cfg, seeds = files.read_run_config(run_dir / "config.toml")
+    if case == "study1 config":
+        other = dataclasses.replace(cfg, main=studies.study_config(1, "paper").main)
+        want = "trains 6 sub-batches in main, config.toml 4"
+    elif case == "shorter main":
+        other = dataclasses.replace(cfg, main=dataclasses.replace(cfg.main, iterations=200))
+        want = "41 evaluations of main, config.toml's 200 iterations every 50 make 5"
+    else:
+        other = cfg
+        z = dict(np.load(run_dir / "metrics.npz"))
+        z["config_digest"] = np.array("0123456789abcdef")
+        np.savez(run_dir / "metrics.npz", **z)
+        want = "metrics.npz is of config 0123456789abcdef"
+    (run_dir / "config.toml").write_text(files.run_config_toml(other, seeds))
+    assert cli.main(["report", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "not of one run" in err and want in err

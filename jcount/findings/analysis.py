@@ -220,6 +220,24 @@ def _check_agree(path: Path, cfg, seeds, z, summary: dict) -> None:
     if digest is not None and digest != cfg.digest():
         raise JcountError(f"{where}: summary.json is of config {digest}, config.toml of "
                           f"{cfg.digest()}; {fix}")
+    if "config_digest" in z and str(z["config_digest"]) != cfg.digest():
+        raise JcountError(f"{where}: metrics.npz is of config {z['config_digest']}, "
+                          f"config.toml of {cfg.digest()}; {fix}")
+    # what every metrics file shows of its config (those from before the digest too):
+    # each stage's evaluation points and sub-batches
+    for stage in cfg.stages:
+        acc, skills = z.get(f"{stage.name}/accuracy"), z.get(f"{stage.name}/skills")
+        points = stage.iterations // cfg.eval_every + 1
+        if acc is not None and acc.shape[1] != points:
+            raise JcountError(
+                f"{where}: metrics.npz has {acc.shape[1]} evaluations of {stage.name}, "
+                f"config.toml's {stage.iterations} iterations every {cfg.eval_every} "
+                f"make {points}; {fix}")
+        if skills is not None and skills.shape[-1] != stage.n_sub_batches:
+            raise JcountError(
+                f"{where}: metrics.npz trains {skills.shape[-1]} sub-batches in "
+                f"{stage.name}, config.toml {stage.n_sub_batches} "
+                f"({', '.join(stage.skills)}); {fix}")
 
 
 # ---------------------------------------------------------------------------------------

@@ -35,9 +35,11 @@ def read_run_config(path: Path) -> tuple[Config, list[int]]:
 
 def write_metrics(path: Path, cfg: Config, seeds, metrics) -> None:
     arrays = {f"{stage}/{k}": v for stage, m in metrics.items() for k, v in m.items()}
+    # what made them, so that a report refuses another run's config beside them
     arrays.update(seeds=np.asarray(seeds, np.int64), sets=np.array(TEST_SETS),
                   skills=np.array(SKILLS), metrics=np.array(METRICS),
-                  stages=np.array([s.name for s in cfg.stages]))
+                  stages=np.array([s.name for s in cfg.stages]),
+                  config_digest=np.array(cfg.digest()))
     save_npz(path, arrays, compress=True)   # most of a length search's is NaN padding
 
 
