@@ -73,6 +73,10 @@ def _flock_holder(fd: int) -> str:
     return "?"
 
 
+class InUse(JcountError):
+    """``exclusive``'s refusal: another process holds the lock."""
+
+
 @contextmanager
 def exclusive(path: str | os.PathLike, what: str):
     """Hold an advisory ``flock`` on ``path`` (a folder, or a lock file made if missing)
@@ -90,8 +94,8 @@ def exclusive(path: str | os.PathLike, what: str):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise JcountError(f"{what} is in use by process {_flock_holder(fd)} (it holds "
-                              f"{path}); wait for it to end, or stop it") from None
+            raise InUse(f"{what} is in use by process {_flock_holder(fd)} (it holds "
+                        f"{path}); wait for it to end, or stop it") from None
         yield
     finally:
         os.close(fd)                    # releases the lock

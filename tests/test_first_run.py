@@ -256,9 +256,36 @@ def test_the_cache_trains_a_seed_set_in_one_process(tmp_path, monkeypatch):
         with pytest.raises(JcountError, match=f"pre-training of seeds 0-1 .* process "
                                               f"{holder.pid}"):
             cache.pretrain(cfg, [0, 1], progress=False)
+        # a study refused so leaves its new folder as it found it (no lone config.toml)
+        out = tmp_path / "study"
+        study_cfg = studies.study_config(2, "quick")
+        with pytest.raises(JcountError, match=f"process {holder.pid}"):
+            run.run_study(study_cfg, [0, 1], out, progress=False)
+        assert not out.exists()
+        out.mkdir()
+        (out / "notes.txt").write_text("mine")
+        with pytest.raises(JcountError, match=f"process {holder.pid}"):
+            run.run_study(study_cfg, [0, 1], out, progress=False)
+        assert os.listdir(out) == ["notes.txt"]
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_report_of_a_run_in_progress_says_so(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    shutil.copy(ROOT / "results" / "study2" / "config.toml", out / "config.toml")
+    holder = _hold(out)
+    try:
+        assert cli.main(["report", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "holds a run in progress" in err and f"process {holder.pid}" in err
+    finally:
+        holder.kill()
+        holder.wait()
+    assert cli.main(["report", str(out)]) == 2
+    assert "did not finish (metrics.npz is missing)" in capsys.readouterr().err
 
 
 def test_report_refuses_a_folder_whose_files_are_of_two_runs(tmp_path, capsys):

@@ -20,7 +20,7 @@ from scipy import stats
 
 from jcount import JcountError
 from jcount.config import Config
-from jcount.io import load_npz, read_json
+from jcount.io import InUse, exclusive, load_npz, read_json
 from jcount.model.skills import COUNTING, SKILLS
 from jcount.reference import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 from jcount.runfolder.files import read_run_config
@@ -176,6 +176,16 @@ def load_run(path: str | Path) -> Run:
     path = Path(path)
     if not path.is_dir():
         raise JcountError(f"{path} is not a folder with a run in it")
+    if (path / "config.toml").exists() and not (path / "metrics.npz").exists():
+        try:
+            with exclusive(path, f"the run in {path}"):
+                pass
+        except InUse as e:
+            raise JcountError(f"{path} holds a run in progress, not finished yet: {e}; "
+                              f"report it when it has ended") from None
+        raise JcountError(f"{path} holds a run that did not finish (metrics.npz is "
+                          f"missing): continue it with its command and --resume --out "
+                          f"{path}")
     for name in ("config.toml", "metrics.npz"):
         if not (path / name).exists():
             raise JcountError(f"{path} holds no run: {name} is missing (a study writes "

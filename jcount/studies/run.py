@@ -27,7 +27,8 @@ from jcount.engine.checkpoints import Checkpoint, read_checkpoint
 from jcount.engine.memory import check_study_memory
 from jcount.engine.training import RunInterrupted, clock_summary, run_stages
 from jcount.findings import analysis
-from jcount.io import atomic_path, code_commit, exclusive, json_safe, load_npz, save_npz
+from jcount.io import (InUse, atomic_path, code_commit, exclusive, json_safe, load_npz,
+                       save_npz)
 from jcount.model.skills import COUNTING, SKILLS
 from jcount.runfolder.files import (RUN_FILES, read_run_config, run_config_toml,
                                     write_metrics, write_summary)
@@ -132,7 +133,16 @@ def _run_study(cfg: Config, seeds, out: Path, resume: bool, progress: bool,
                        source)
     pre_clock, clock = {}, {}
     t = time.time()
-    params, pre_metrics = pretrain(cfg, seeds, progress=progress, clock=pre_clock)
+    try:
+        params, pre_metrics = pretrain(cfg, seeds, progress=progress, clock=pre_clock)
+    except InUse:
+        # refused before any work (another process pre-trains these seeds): the new
+        # folder is left as it was found, not holding a lone config.toml
+        if not resume:
+            (out / "config.toml").unlink(missing_ok=True)
+            if not any(out.iterdir()):
+                out.rmdir()
+        raise
     pre_clock["_wall"] = time.time() - t
     if in_programs:
         main = _length_search(cfg, seeds, params, ckpt_path, digest, resume=resume,
