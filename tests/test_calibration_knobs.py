@@ -309,39 +309,44 @@ def test_knobs_key_the_pretraining_and_rate_scale_multiplies_the_rates():
     assert programs.stage_etas(doubled, pre.pretraining[1]) == (0.004, 0.002)
 
 
-def test_shared_warmup_ramps_the_shared_layers_alone():
+def test_warmups_ramp_the_shared_layers_and_the_heads_apart():
     """(it + 1) / K for the first K iterations, then exactly 1; and 1 throughout at
-    K = 0. ``apply`` scales every layer's step by it but the heads'."""
-    ramp = [float(learning.shared_scale(4, it)) for it in range(6)]
+    K = 0. ``apply`` scales every layer's step by the first factor but the heads', which
+    take the second."""
+    ramp = [float(learning.ramp(4, it)) for it in range(6)]
     assert ramp == [0.25, 0.5, 0.75, 1.0, 1.0, 1.0]
-    assert [float(learning.shared_scale(0, it)) for it in range(3)] == [1.0, 1.0, 1.0]
+    assert [float(learning.ramp(0, it)) for it in range(3)] == [1.0, 1.0, 1.0]
+    assert learning.ramp(jnp.asarray([4.0, 0.0]), 1).tolist() == [0.5, 1.0]
     params = {layer: {"w": jnp.full((2,), 3.0)}
               for layer in ("conv", "hidden3", "hidden4", "number", "gesture")}
     step = jax.tree.map(lambda a: jnp.full_like(a, 2.0), params)
-    new = learning.apply(params, step, None, True, jnp.float32(0.25))
+    new = learning.apply(params, step, None, True, jnp.asarray([0.25, 0.5]))
     assert {layer: float(v["w"][0]) for layer, v in new.items()} == {
-        "conv": 2.5, "hidden3": 2.5, "hidden4": 2.5, "number": 1.0, "gesture": 1.0}
+        "conv": 2.5, "hidden3": 2.5, "hidden4": 2.5, "number": 2.0, "gesture": 2.0}
     # the number layer stays where the stage does not train it
-    assert float(learning.apply(params, step, None, False, jnp.float32(0.25))
+    assert float(learning.apply(params, step, None, False, jnp.asarray([0.25, 0.5]))
                  ["number"]["w"][0]) == 3.0
 
 
 def test_shared_warmup_reaches_the_chunk_as_a_value():
-    """A stage's head-first start is each run's traced value (sweep points differing
-    in it share a program), and its config field is checked."""
+    """A stage's warm-ups are each run's traced values (sweep points differing in them
+    share a program), and their config fields are checked."""
     from jcount import studies
     cfg = studies.pretraining_config("quick")
     stage = dataclasses.replace(cfg.pretraining[1], shared_warmup=300)
     cfg = dataclasses.replace(cfg, pretraining=(cfg.pretraining[0], stage))
-    assert programs.run_values(cfg, stage, 3).warmup.tolist() == [300.0] * 3
-    assert programs.run_values(cfg, cfg.pretraining[0], 2).warmup.tolist() == [0.0] * 2
+    assert programs.run_values(cfg, stage, 3).warmup.tolist() == [[300.0, 0.0]] * 3
+    assert programs.run_values(cfg, cfg.pretraining[0], 2).warmup.tolist() == [[0.0] * 2] * 2
+    heads = dataclasses.replace(stage, shared_warmup=0, head_warmup=100)
+    assert programs.program(cfg, heads).ramped
+    assert programs.run_values(cfg, heads, 1).warmup.tolist() == [[0.0, 100.0]]
     # one program for every length of it; none at all without one (the stage computes
     # what it did before the knob, to the bit)
     assert programs.program(cfg, stage) == programs.program(
         cfg, dataclasses.replace(stage, shared_warmup=50))
     assert programs.program(cfg, stage).ramped
     assert not programs.program(cfg, dataclasses.replace(stage, shared_warmup=0)).ramped
-    assert "shared_warmup" in programs.VALUE_FIELDS["stage"]
+    assert {"shared_warmup", "head_warmup"} <= set(programs.VALUE_FIELDS["stage"])
     with pytest.raises(JcountError, match="shared_warmup: must be in 0..400"):
         dataclasses.replace(cfg, pretraining=(cfg.pretraining[0], dataclasses.replace(
             stage, shared_warmup=401)))

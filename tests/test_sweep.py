@@ -82,6 +82,10 @@ def swept(cache, tmp_path_factory):
         with pytest.raises(training.RunInterrupted):
             sweep.run_sweep(path, out, progress=False, stop_after=3)
         assert (out / "groups" / "g0.checkpoint.npz").exists()
+        # its resumed progress starts where it stopped: the gesture pre-training's 4
+        # iterations and one chunk of 2, for each of the group's 2 points (1 seed)
+        assert sweep_runner.checkpointed_iterations(sweep.load_sweep(path), 0, out) == 12
+        assert sweep_runner.checkpointed_iterations(sweep.load_sweep(path), 1, out) == 0
         summary = sweep.run_sweep(path, out, resume=True, progress=False)
     finally:
         jax.config.update("jax_log_compiles", False)

@@ -25,7 +25,8 @@ from jcount.scene import camera
 BEFORE = {
     "network": {"conv_bias_init": 0.0, "trigger_init_scale": 1.0, "trigger_value": 1.0},
     "stage": {"lengths": (), "refine": 0, "lengths_per_program": 0, "puppet_errors": 0.0,
-              "search_curves": "all", "shared_warmup": 0},
+              "search_curves": "all", "shared_warmup": 0,
+              "head_warmup": 0},
     "config": {"closed_share": 0.0, "rendering": "standard"},
 }
 # The network fields read by the initialisation alone, each at its value from before it
@@ -138,6 +139,10 @@ class StageConfig:
     # fits the features before its loss moves them (LP-FT, Kumar et al. 2022;
     # results/evidence/stage-starts.md). 0: every layer its full step throughout.
     shared_warmup: int = 0
+    # The output layers' warm-up, the same ramp over the stage's first ``head_warmup``
+    # iterations (with ``shared_warmup`` equal: the whole network's rate warm-up, which
+    # shrinks a fresh Adam's first steps, each of them about the rate on every weight).
+    head_warmup: int = 0
 
     @property
     def n_sub_batches(self) -> int:

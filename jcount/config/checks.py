@@ -106,6 +106,7 @@ def _check_stage(where: str, stage, eval_every: int) -> None:
         fail(f"{where}.puppet_errors", "makes the puppet err: the stage trains no puppet "
                                         "sequences (skills or a schedule)")
     _check_int(f"{where}.shared_warmup", stage.shared_warmup, 0, stage.iterations)
+    _check_int(f"{where}.head_warmup", stage.head_warmup, 0, stage.iterations)
     if stage.search is not None:
         _check_search(f"{where}.search", stage, eval_every)
 

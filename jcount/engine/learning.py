@@ -26,8 +26,9 @@ from jcount.scene.layouts import Layouts
 
 # Gesture pre-training trains everything but the Number output layer (paper, Fig. 6).
 NUMBER_LAYERS = ("number",)
-# The output layers (the heads); every other layer is shared by both losses, and a
-# stage's head-first start (``StageConfig.shared_warmup``) scales those layers' steps.
+# The output layers (the heads); every other layer is shared by both losses. A stage's
+# warm-up ramps the two groups' steps apart (``StageConfig.shared_warmup``,
+# ``head_warmup``).
 HEAD_LAYERS = ("number", "gesture")
 
 
@@ -117,31 +118,32 @@ def gradients(loss, params, etas: jax.Array, per_loss: bool, train_number: bool)
     return jax.grad(objective, has_aux=True)(params)
 
 
-def shared_scale(warmup: jax.Array, iteration) -> jax.Array:
-    """The shared layers' step factor at ``iteration`` (0, 1, ...) of a stage whose
-    head-first start lasts ``warmup`` iterations (``StageConfig.shared_warmup``):
+def ramp(warmup: jax.Array, iteration) -> jax.Array:
+    """A step factor at ``iteration`` (0, 1, ...) of a stage whose layers warm up over
+    ``warmup`` iterations (``StageConfig.shared_warmup``, ``head_warmup``; any shape):
     (iteration + 1) / warmup while that is below 1, else exactly 1 (and 1 throughout
     where ``warmup`` is 0)."""
     warmup = jnp.asarray(warmup, jnp.float32)
-    ramp = (jnp.asarray(iteration, jnp.float32) + 1) / jnp.maximum(warmup, 1)
-    return jnp.where(warmup > 0, jnp.minimum(ramp, 1.0), 1.0)
+    r = (jnp.asarray(iteration, jnp.float32) + 1) / jnp.maximum(warmup, 1)
+    return jnp.where(warmup > 0, jnp.minimum(r, 1.0), 1.0)
 
 
 def apply(params, step, grad_mask: dict | None, train_number: bool,
-          shared: jax.Array | None = None):
+          scales: jax.Array | None = None):
     """``params - step`` on the trainable layers: with ``train_number`` False the Number
     output layer is not touched at all, so it stays bitwise unchanged; ``grad_mask``
     ({layer: {leaf: 0/1}}, ``padding.width_mask``): a padded network's padding is not
-    updated; ``shared``: a factor on every layer's step but the heads' (``HEAD_LAYERS``;
-    ``shared_scale``)."""
+    updated; ``scales`` [2]: factors on the shared layers' steps and on the heads'
+    (``HEAD_LAYERS``), a stage's warm-up (``ramp``)."""
     new = {}
     for layer, leaves in params.items():
         if not train_number and layer in NUMBER_LAYERS:
             new[layer] = leaves
         else:
             d = step[layer]
-            if shared is not None and layer not in HEAD_LAYERS:
-                d = jax.tree.map(lambda x: x * shared, d)
+            if scales is not None:
+                f = scales[1] if layer in HEAD_LAYERS else scales[0]
+                d = jax.tree.map(lambda x: x * f, d)
             if grad_mask is not None and layer in grad_mask:
                 d = {k: v * grad_mask[layer][k] if k in grad_mask[layer] else v
                      for k, v in d.items()}
@@ -157,19 +159,20 @@ def init_opt_state(params, step: Step = Step()) -> dict:
 def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
                batch: Batch, etas: jax.Array, step: Step = Step(), *,
                grad_mask: dict | None = None, closed: jax.Array | None = None,
-               puppet_hand: jax.Array | None = None, shared: jax.Array | None = None):
+               puppet_hand: jax.Array | None = None, scales: jax.Array | None = None):
     """One update: the gradients, the optimizer's step, the stage's mask. ``etas`` =
     (eta_num, eta_gest), traced (a stage whose number loss does not train has no number
     rate: config checks eta_num = 0). ``grad_mask``: ``apply``'s. ``closed``: a mix's
     closed-loop sequences (``feedback = "mix"``). ``puppet_hand``: an erring puppet's
-    hands (``losses``). ``shared``: the shared layers' step factor (``shared_scale``).
+    hands (``losses``). ``scales``: the shared layers' and the heads' step factors
+    (``apply``).
     Returns (params, opt_state, losses)."""
     loss = lambda p: losses(p, net, scene, batch, step.reduction, step.encoder,
                             step.feedback, closed, puppet_hand)[0]
     opt = optim.of(step.optimizer, step.momentum)
     grads, ls = gradients(loss, params, etas, opt.per_loss, step.train_number)
     delta, opt_state = opt.update(grads, opt_state, etas)
-    return apply(params, delta, grad_mask, step.train_number, shared), opt_state, ls
+    return apply(params, delta, grad_mask, step.train_number, scales), opt_state, ls
 
 
 def sgd_step(params, net: NetworkConfig, scene: render.Scene, batch: Batch, etas: jax.Array,

@@ -60,7 +60,7 @@ class Program:
     train_batches: int
     batch: int | None = None   # how the run axis is batched (``devices.over_seeds``)
     traced: frozenset = frozenset()   # which of TRACED the runs' values set
-    ramped: bool = False       # a head-first start (its length is each run's value,
+    ramped: bool = False       # a warm-up (its lengths are each run's values,
                                # ``RunValues.warmup``); False: no step is scaled, so a
                                # stage without one computes what it did before the knob
 
@@ -81,8 +81,9 @@ class RunValues(NamedTuple):
     lengths: jax.Array       # [R] int32 each run's iterations (Study 3's schedule spans it)
     schedule: jax.Array      # [R, 2, 3] float32 Study 3's schedule (unused without one)
     closed_share: jax.Array  # [R] float32 a mix's share of closed-loop sequences
-    warmup: jax.Array        # [R] float32 the stage's head-first start
-                             # (``StageConfig.shared_warmup``; 0: none)
+    warmup: jax.Array        # [R, 2] float32 the stage's warm-up of the shared layers
+                             # and of the heads (``StageConfig.shared_warmup``,
+                             # ``head_warmup``; 0: none)
     network: NetValues
 
 
@@ -93,7 +94,8 @@ class RunValues(NamedTuple):
 ACTIVATION_FIELDS = ("conv_activation", "hidden3_activation", "hidden4_activation")
 WIDTH_FIELDS = ("hidden3", "hidden4")
 VALUE_FIELDS = {"config": ("rate_scale", "closed_share"),
-                "stage": ("eta_num", "eta_gest", "iterations", "shared_warmup"),
+                "stage": ("eta_num", "eta_gest", "iterations", "shared_warmup",
+                          "head_warmup"),
                 "network": ACTIVATION_FIELDS}
 
 
@@ -108,7 +110,8 @@ def program(cfg: Config, stage: StageConfig, *, encoder: str = "local",
                          momentum=cfg.momentum)
     return Program(_program_network(cfg.network, traced), step, tuple(stage.skills),
                    stage.schedule is not None, stage.puppet_errors, cfg.eval_every,
-                   cfg.train_batches, batch, traced, stage.shared_warmup > 0)
+                   cfg.train_batches, batch, traced,
+                   stage.shared_warmup > 0 or stage.head_warmup > 0)
 
 
 def stage_etas(cfg: Config, stage: StageConfig) -> tuple[float, float]:
@@ -130,7 +133,7 @@ def run_values(cfg: Config, stage: StageConfig, n_runs: int,
         schedule=_rows(stage.schedule if stage.schedule is not None else NO_SCHEDULE,
                        jnp.float32, n_runs),
         closed_share=_rows(cfg.closed_share, jnp.float32, n_runs),
-        warmup=_rows(stage.shared_warmup, jnp.float32, n_runs),
+        warmup=_rows((stage.shared_warmup, stage.head_warmup), jnp.float32, n_runs),
         network=net_values(cfg, n_runs))
 
 
@@ -213,7 +216,7 @@ def make_chunk(prog: Program):
             params, opt_state, ls = learning.train_step(
                 params, opt_state, run_net, scene, batch, values.etas, prog.step,
                 grad_mask=mask, closed=closed, puppet_hand=hands,
-                shared=(learning.shared_scale(values.warmup, it) if prog.ramped else None))
+                scales=learning.ramp(values.warmup, it) if prog.ramped else None)
             return (params, opt_state), (jnp.stack([ls.number, ls.gesture]), skills)
 
         return jax.lax.scan(lambda s, i: step(s, start + i), state,

@@ -62,10 +62,11 @@ def _group_config(cfgs: list[Config]) -> tuple[Config, frozenset]:
         longest = max(c.stages[i].iterations for c in cfgs)
         if len({c.stages[i].iterations for c in cfgs}) > 1:
             traced.add("lengths")
-        # a head-first start in any point ramps the group's program (each run its own
-        # length, 0 for none: ``programs.Program.ramped``)
-        warmup = max(c.stages[i].shared_warmup for c in cfgs)
-        stages.append(dataclasses.replace(s, iterations=longest, shared_warmup=warmup))
+        # a warm-up in any point ramps the group's program (each run its own lengths,
+        # 0 for none: ``programs.Program.ramped``)
+        warmups = {f: max(getattr(c.stages[i], f) for c in cfgs)
+                   for f in ("shared_warmup", "head_warmup")}
+        stages.append(dataclasses.replace(s, iterations=longest, **warmups))
     n_pre = len(first.pretraining)
     cfg = dataclasses.replace(first, network=net, pretraining=tuple(stages[:n_pre]),
                               main=stages[n_pre] if first.main is not None else None)

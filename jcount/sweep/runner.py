@@ -97,6 +97,25 @@ def group_iterations(sweep: Sweep, g: Group) -> int:
     return len(g.points) * n * sum(s.iterations for s in g.config.stages)
 
 
+def checkpointed_iterations(sweep: Sweep, gi: int, out: Path) -> int:
+    """Run-iterations a group's checkpoint holds (0 without one), in
+    ``group_iterations``' unit: a resumed sweep's progress starts where it stopped. Read
+    from the checkpoint's position alone (``read_checkpoint`` checks it on resume)."""
+    path = out / "groups" / f"g{gi}.checkpoint.npz"
+    if not path.exists():
+        return 0
+    g = sweep.groups[gi]
+    with np.load(path) as z:
+        stage, chunks = int(z["stage"]), int(z["chunks"])
+    n = len(sweep.seeds)
+    if shares_pretraining(sweep, g):      # its checkpoint is the main stage's alone
+        return n * (sum(s.iterations for s in g.config.pretraining)
+                    + len(g.points) * chunks * g.config.eval_every)
+    stages = g.config.stages
+    done = sum(s.iterations for s in stages[:stage]) + chunks * g.config.eval_every
+    return len(g.points) * n * done
+
+
 # ---------------------------------------------------------------------------------------
 # The sweep
 
@@ -153,9 +172,11 @@ def _run_sweep(sweep: Sweep, out: Path, progress: bool, one_by_one: bool,
     done_groups = [gi for gi in range(len(sweep.groups)) if (out / "groups" /
                                                             f"g{gi}.npz").exists()]
     from tqdm import tqdm
+    initial = sum(group_iterations(sweep, sweep.groups[gi]) for gi in done_groups)
+    initial += sum(checkpointed_iterations(sweep, gi, out) for gi in range(len(sweep.groups))
+                   if gi not in done_groups)
     bar = tqdm(total=total, desc=f"sweep {sweep.name}", unit="run-it", disable=not progress,
-               dynamic_ncols=True, smoothing=0.3,
-               initial=sum(group_iterations(sweep, sweep.groups[gi]) for gi in done_groups))
+               dynamic_ncols=True, smoothing=0.3, initial=initial)
     scores = {gi: _read_group(out, sweep, gi)[1] for gi in done_groups}
     groups_run = 0
 
