@@ -369,3 +369,38 @@ def test_calibration5_scores_both_studies_from_one_pretraining():
         warmups = {s.configs[i].pretraining[1].shared_warmup for i in g.points}
         assert warmups == {0, 300} and g.config.pretraining[1].shared_warmup == 300
     assert {c.main.iterations for c in s.configs} == {500}
+
+
+@pytest.mark.slow
+def test_pretrainings_from_the_cache_equal_their_studies(swept, tmp_path):
+    """``pretraining = "cache"``: points whose pre-trainings differ (a traced rate) each
+    take theirs from the cache, trained there once per distinct pre-training, and only
+    the main training runs in the group's program: each run's pre-training is its
+    study's, bit for bit; its main training its study's (a program of 4 runs against
+    one of 2: equal up to float32 rounding where the runs interact, here bit for bit)."""
+    text = BASE.replace("seeds = [1]", "seeds = [0, 1]").replace(
+        'score = "counting"', 'score = "counting"\npretraining = "cache"') + """
+network.filters = 2
+[axes]
+recitation_pretraining.eta_num = [0.002, 0.004]
+"""
+    path = _write(tmp_path, text)
+    s = sweep.load_sweep(path)
+    (g,) = s.groups
+    assert not sweep.shares_pretraining(s, g)
+    assert sweep_runner.cached_pretraining(s, g)
+    assert len(sweep_runner.pretraining_configs(s, g)) == 2
+    sweep.run_sweep(path, tmp_path / "out", progress=False)
+    with np.load(tmp_path / "out" / "groups" / "g0.npz") as z:
+        got = {k: z[k] for k in z.files}
+    for point in (0, 1):
+        run.run_study(s.configs[point], [0, 1], tmp_path / f"alone{point}", progress=False)
+        with np.load(tmp_path / f"alone{point}" / "metrics.npz") as z:
+            for seed in (0, 1):
+                for stage in ("gesture_pretraining", "recitation_pretraining"):
+                    np.testing.assert_array_equal(got[f"{stage}/accuracy"][2 * point + seed],
+                                                  z[f"{stage}/accuracy"][seed])
+                np.testing.assert_allclose(got["main/loss"][2 * point + seed],
+                                           z["main/loss"][seed], rtol=1e-4)
+    with pytest.raises(JcountError, match="pretraining must be one of program, cache"):
+        sweep.load_sweep(_write(tmp_path, text.replace('"cache"', '"disk"')))

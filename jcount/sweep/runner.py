@@ -60,20 +60,44 @@ def shares_pretraining(sweep: Sweep, g: Group) -> bool:
             and len({c.pretraining_key() for c in cfgs}) == 1)
 
 
+def cached_pretraining(sweep: Sweep, g: Group) -> bool:
+    """Whether the group's points take their pre-trainings from the cache (each distinct
+    one trained there once, all seeds as one program, and shared with every group and
+    study that has it) and only the main training runs in the group's program: where
+    they share one, or where the sweep file asks for it (``pretraining = "cache"``)."""
+    return shares_pretraining(sweep, g) or (
+        sweep.pretraining == "cache" and g.config.main is not None
+        and bool(g.config.pretraining))
+
+
+def pretraining_configs(sweep: Sweep, g: Group) -> list:
+    """The group's distinct pre-trainings, in the order its points first have them: a
+    config of each."""
+    first = {}
+    for i in g.points:
+        first.setdefault(sweep.configs[i].pretraining_key(), sweep.configs[i])
+    return list(first.values())
+
+
 def run_group(sweep: Sweep, g: Group, ckpt_path: Path, digest: str, *,
               on_chunk=None, stop_after: int | None = None):
     """Train a group's runs through the sweep's stages; returns its metrics."""
     runs = [s for _ in g.points for s in sweep.seeds]
     values = group_values(sweep, g)
     stages, offset = g.config.stages, 0
-    if shares_pretraining(sweep, g):
-        k = len(g.points)
-        params, pre = cache.pretrain(sweep.configs[g.points[0]], sweep.seeds, progress=False)
+    if cached_pretraining(sweep, g):
+        n, pres = len(sweep.seeds), pretraining_configs(sweep, g)
+        loaded = [cache.pretrain(c, sweep.seeds, progress=False) for c in pres]
         if on_chunk is not None:
-            on_chunk(sum(s.iterations for s in g.config.pretraining) / k)
-        rows = np.tile(np.arange(len(sweep.seeds)), k)     # each point's seeds
-        pre = {name: {key: v if key == "iterations" else np.concatenate([v] * k)
-                      for key, v in m.items()} for name, m in pre.items()}
+            on_chunk(len(pres) * sum(s.iterations for s in g.config.pretraining)
+                     / len(g.points))
+        which = [next(j for j, c in enumerate(pres) if c.pretraining_key()
+                      == sweep.configs[i].pretraining_key()) for i in g.points]
+        params = jax.tree.map(lambda *a: jnp.concatenate(a), *[p for p, _ in loaded])
+        rows = np.concatenate([j * n + np.arange(n) for j in which])   # each point's seeds
+        pre = {name: {key: v if key == "iterations" else
+                      np.concatenate([loaded[j][1][name][key] for j in which])
+                      for key, v in m.items()} for name, m in loaded[0][1].items()}
         stages, offset = (g.config.main,), len(g.config.pretraining)
     else:
         params, pre, rows = group_params(sweep, g), {}, None
@@ -91,8 +115,9 @@ def group_iterations(sweep: Sweep, g: Group) -> int:
     """Run-iterations the group computes (the progress bar's unit); a shared
     pre-training counts once per seed."""
     n = len(sweep.seeds)
-    if shares_pretraining(sweep, g):
-        return n * (sum(s.iterations for s in g.config.pretraining)
+    if cached_pretraining(sweep, g):
+        return n * (len(pretraining_configs(sweep, g))
+                    * sum(s.iterations for s in g.config.pretraining)
                     + len(g.points) * g.config.main.iterations)
     return len(g.points) * n * sum(s.iterations for s in g.config.stages)
 
@@ -108,8 +133,9 @@ def checkpointed_iterations(sweep: Sweep, gi: int, out: Path) -> int:
     with np.load(path) as z:
         stage, chunks = int(z["stage"]), int(z["chunks"])
     n = len(sweep.seeds)
-    if shares_pretraining(sweep, g):      # its checkpoint is the main stage's alone
-        return n * (sum(s.iterations for s in g.config.pretraining)
+    if cached_pretraining(sweep, g):      # its checkpoint is the main stage's alone
+        return n * (len(pretraining_configs(sweep, g))
+                    * sum(s.iterations for s in g.config.pretraining)
                     + len(g.points) * chunks * g.config.eval_every)
     stages = g.config.stages
     done = sum(s.iterations for s in stages[:stage]) + chunks * g.config.eval_every
@@ -126,7 +152,8 @@ def describe(sweep: Sweep) -> dict:
                                              [:sweep.stages]],
             "score": sweep.score, "axes": sweep.axes,
             "points": [c.digest() for c in sweep.configs],
-            "groups": [g.points for g in sweep.groups]}
+            "groups": [g.points for g in sweep.groups],
+            **({"pretraining": sweep.pretraining} if sweep.pretraining != "program" else {})}
 
 
 def _group_digest(sweep: Sweep, gi: int) -> str:
@@ -236,13 +263,14 @@ def sweep_programs(sweep: Sweep) -> list:
     one per stage and shape, whatever the rates, activations, widths or lengths."""
     seen = {}
     for g in sweep.groups:
-        if shares_pretraining(sweep, g):   # the cached pre-training's own programs
-            chunks = [(s, frozenset()) for s in g.config.pretraining]
-            chunks.append((g.config.main, g.traced))
+        if cached_pretraining(sweep, g):   # the cached pre-trainings' own programs
+            chunks = [(c, s, frozenset()) for c in pretraining_configs(sweep, g)
+                      for s in c.pretraining]
+            chunks.append((g.config, g.config.main, g.traced))
         else:
-            chunks = [(s, g.traced) for s in g.config.stages]
-        for stage, traced in chunks:
-            f = programs.make_chunk(programs.program(g.config, stage, traced=traced))
+            chunks = [(g.config, s, g.traced) for s in g.config.stages]
+        for cfg, stage, traced in chunks:
+            f = programs.make_chunk(programs.program(cfg, stage, traced=traced))
             seen[id(f)] = f
         f = programs.make_evaluate(g.config, None, g.traced)
         seen[id(f)] = f

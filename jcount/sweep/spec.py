@@ -78,7 +78,11 @@ SCORES = {
 }
 
 _SWEEP_KEYS = {"description", "base", "scale", "seeds", "stages", "score", "pad",
-               "overrides", "axes"}
+               "overrides", "axes", "pretraining"}
+# Where a group's points that run a main training get their pre-trainings: "program"
+# (in the group's own program, unless they share one: then from the cache), or "cache"
+# (each distinct one from the cache, shared by every group that has it).
+PRETRAINING_SOURCES = ("program", "cache")
 _NETWORK_FIELDS = {f.name for f in dataclasses.fields(NetworkConfig)}
 _STAGE_FIELDS = {f.name for f in dataclasses.fields(StageConfig)} - {"name"}
 _TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches", "rendering",
@@ -96,6 +100,7 @@ class Sweep(NamedTuple):
     points: list[dict]              # per point: dotted field -> value
     configs: list[Config]           # per point: its full study config
     groups: list[Group]
+    pretraining: str = "program"    # ``PRETRAINING_SOURCES``
 
 
 def _fail(where: str, message: str):
@@ -242,6 +247,10 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
     pad = data.get("pad", "auto")
     if pad not in ("auto", True, False):
         _fail(where, f"pad must be \"auto\", true or false, got {pad!r}")
+    source = data.get("pretraining", "program")
+    if source not in PRETRAINING_SOURCES:
+        _fail(where, f"pretraining must be one of {', '.join(PRETRAINING_SOURCES)}, got "
+                     f"{source!r}")
 
     # Overrides and axes address the same fields; overrides first.
     d = base.to_dict()
@@ -290,7 +299,7 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
         points.append(point)
     groups = make_groups(configs, n_stages, pad, len(seeds))
     return Sweep(path.stem, data.get("description", ""), str(data["base"]), seeds,
-                 n_stages, score, axes, points, configs, groups)
+                 n_stages, score, axes, points, configs, groups, source)
 
 
 def _build(where: str, d: dict) -> Config:
