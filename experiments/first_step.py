@@ -1,16 +1,19 @@
-"""Which layer's first step takes pointing away at the main training's start: from each
-seed's pre-trained network (a variant of ``stage_starts.py``, from the cache it filled),
-the main training's first update (the project's ``learning.train_step``, a fresh Adam)
+"""Which layer's first step takes pointing away at a stage's start: from each seed's
+network before the stage (a variant of ``stage_starts.py``, from the cache it filled),
+the stage's first update (the project's ``learning.train_step``, a fresh Adam)
 applied to one layer at a time, to all layers but one, and to all, then pointing probed
 on the same 100 test layouts, closed loop (per sequence); and the first update of each
 loss alone (its Adam direction at its rate).
 
     python experiments/first_step.py --variant defaults [--seeds 5100 ... 5105]
+        [--stage main|recitation_pretraining]
 
-Writes ``results/evidence/stage-starts/first-step-VARIANT.json``."""
+Writes ``results/evidence/stage-starts/first-step-[STAGE-]VARIANT.json`` (no STAGE for
+the main training)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -30,12 +33,14 @@ from stage_starts import SEEDS, VARIANTS, with_fields
 LAYERS = ("conv", "hidden3", "hidden4", "number", "gesture")
 
 
-def run(variant: str, seeds) -> dict:
+def run(variant: str, seeds, stage_name: str = "main") -> dict:
     cfg = with_fields(studies.study_config(2, "paper"), VARIANTS[variant])
     scene = render.scene_of(cfg)
-    params_all, _ = cache.pretrain(cfg, seeds, progress=False)
+    stage = next(s for s in cfg.stages if s.name == stage_name)
+    before = cfg.stages[:cfg.stages.index(stage)]
+    params_all, _ = cache.pretrain(dataclasses.replace(cfg, pretraining=before, main=None),
+                                   seeds, progress=False)
     train = data.training_sets(cfg, data.seed_keys(seeds))
-    stage = cfg.main
     skills = jnp.asarray([SKILLS.index(s) for s in stage.skills], jnp.int32)
     etas = jnp.asarray(programs.stage_etas(cfg, stage), jnp.float32)
     step_cfg = programs.program(cfg, stage).step
@@ -88,18 +93,20 @@ def run(variant: str, seeds) -> dict:
     mean = {c: {k: round(float(np.mean([r[k] for r in rows[c]])), 3) for k in rows[c][0]}
             for c in cases}
     return {"variant": variant, "fields": VARIANTS[variant], "seeds": list(seeds),
-            "mean": mean, "per_seed": rows}
+            "stage": stage_name, "mean": mean, "per_seed": rows}
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--variant", default="defaults", choices=tuple(VARIANTS))
     p.add_argument("--seeds", type=int, nargs="+", default=list(SEEDS))
+    p.add_argument("--stage", default="main", choices=("main", "recitation_pretraining"))
     p.add_argument("--out", default=None)
     args = p.parse_args()
     jcount.configure()
-    result = run(args.variant, args.seeds)
-    out = args.out or f"results/evidence/stage-starts/first-step-{args.variant}.json"
+    result = run(args.variant, args.seeds, args.stage)
+    tag = "" if args.stage == "main" else "recitation-"
+    out = args.out or f"results/evidence/stage-starts/first-step-{tag}{args.variant}.json"
     write_result(out, result)
     for c, m in result["mean"].items():
         print(f"{c:22s} {m}")

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import time
 
 import jax
@@ -270,6 +271,42 @@ def _stage_curve(metrics, stage: str, eval_every: int) -> dict:
     return curve
 
 
+def tables(folder: str = "results/evidence/stage-starts") -> str:
+    """The probes' tables (Markdown) from every variant's JSON in ``folder``."""
+    from pathlib import Path
+    rows = [json.loads(p.read_text()) for p in sorted(Path(folder).glob("*.json"))
+            if not p.name.startswith("first-step")]
+    fmt = lambda xs, at: " / ".join(f"{xs[r['recitation_start']['summary']['probes'].index(i)]:.2f}"
+                                    for i in at)
+    at = (0, 1, 2, 5, 10, 50, 200)
+    out = []
+    for start in ("recitation_start", "main_start"):
+        out += [f"### {start.replace('_', ' ')}: pointing at {' / '.join(map(str, at))}",
+                "", "| variant | pointing | recitation | do-nothing's words | counting "
+                "without pointing at base | the trigger's share of the cues' reach |",
+                "|---|---|---|---|---|---|"]
+        for r in rows:
+            s = r[start]["summary"]
+            out.append(f"| {r['variant']} | {fmt(s['pointing'], at)} | "
+                       f"{fmt(s['recitation'], at)} | {fmt(s['do_nothing_words'], at)} | "
+                       f"{fmt(s['count_nopoint_gesture_at_base'], (0, 1, 10))} | "
+                       f"{fmt(s['trigger_share'], (0, 200))} |")
+        out.append("")
+    out += ["### The pre-trainings (the cache's runs at the paper's lengths, 50 test "
+            "batches): pointing at the end of each, and its lowest in the recitation "
+            "pre-training", "", "| variant | after the gesture pre-training (per seed) | "
+            "recitation pre-training: lowest / end (per seed) | recitation / do-nothing "
+            "at the end |", "|---|---|---|---|"]
+    for r in rows:
+        g, c = r["gesture_pretraining"], r["recitation_pretraining"]
+        seeds = lambda xs: ", ".join(f"{x:.2f}" for x in xs)
+        out.append(f"| {r['variant']} | {g['pointing'][-1]:.3f} ({seeds(g['pointing_end_per_seed'])}) | "
+                   f"{min(c['pointing']):.2f} / {c['pointing'][-1]:.3f} "
+                   f"({seeds(c['pointing_end_per_seed'])}) | "
+                   f"{c['recitation'][-1]:.3f} / {c['do_nothing'][-1]:.3f} |")
+    return "\n".join(out) + "\n"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--variant", default="defaults",
@@ -279,7 +316,12 @@ def main():
     p.add_argument("--iterations", type=int, default=200)
     p.add_argument("--scale", default="paper", choices=("quick", "paper"))
     p.add_argument("--out", default=None)
+    p.add_argument("--tables", action="store_true",
+                   help="print the tables of every variant's JSON instead of running one")
     args = p.parse_args()
+    if args.tables:
+        print(tables())
+        return
     fields = _parse_set(args.set) if args.set is not None else VARIANTS[args.variant]
     jcount.configure()
     result = run(args.variant, fields, args.seeds, args.iterations, args.scale)
