@@ -252,3 +252,27 @@ def test_study_files_load_and_name_their_errors(tmp_path):
             studies.study_config(_study_file(tmp_path, text), "paper")
     with pytest.raises(JcountError, match="does not exist"):
         studies.study_config(tmp_path / "nowhere.toml")
+
+
+def test_every_config_field_declares_its_role():
+    """Each field of every config class says its role (config.knob), and every list the
+    code reads is derived from those: the pre-training key a deny-list (a new field is
+    in it unless it says it cannot touch a pre-trained network)."""
+    import dataclasses
+    from jcount import config as config_mod
+    from jcount.config import LengthSearch, NetworkConfig, StageConfig
+    from jcount.engine import programs
+    for cls in (Config, NetworkConfig, StageConfig, LengthSearch):
+        for f in dataclasses.fields(cls):
+            assert f.metadata.get("role") in config_mod.ROLES, (cls.__name__, f.name)
+    assert config_mod.NOT_PRETRAINING == ("main", "study", "scale")
+    assert programs.VALUE_FIELDS is config_mod.VALUES
+    assert set(config_mod.VALUES["stage"]) == {"iterations", "eta_num", "eta_gest",
+                                               "shared_warmup", "head_warmup"}
+    assert set(config_mod.INIT_ONLY) == {"conv_bias_init", "trigger_init_scale"}
+    # a field that touches the pre-training and is new to the key changes it
+    cfg = Config()
+    for change in ({"rendering": "bright"}, {"eval_every": 25}, {"targets": "range"}):
+        assert dataclasses.replace(cfg, **change).pretraining_key() != cfg.pretraining_key()
+    assert dataclasses.replace(cfg, study=2, scale="quick").pretraining_key() \
+        == cfg.pretraining_key()

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jcount import config as config_mod
 from jcount.config import Config, NetworkConfig, StageConfig
 from jcount.config.checks import ACTIVATIONS
 from jcount.engine import evaluation, learning, optim
@@ -88,15 +89,13 @@ class RunValues(NamedTuple):
 
 
 # The config fields that reach a program as each run's values (``run_values``), by part
-# of the config: a sweep's points that differ only in them (and in what only the
-# initialisation reads, ``config.INIT_ONLY``) share one program; the widths, too, where
-# they are padded (``WIDTH_FIELDS``).
-ACTIVATION_FIELDS = ("conv_activation", "hidden3_activation", "hidden4_activation")
+# of the config: those the config declares "traced" (``config.VALUES``). A sweep's
+# points that differ only in them (and in what only the initialisation reads,
+# ``config.INIT_ONLY``) share one program; the widths, too, where they are padded
+# (``WIDTH_FIELDS``).
+VALUE_FIELDS = config_mod.VALUES
+ACTIVATION_FIELDS = VALUE_FIELDS["network"]
 WIDTH_FIELDS = ("hidden3", "hidden4")
-VALUE_FIELDS = {"config": ("rate_scale", "closed_share"),
-                "stage": ("eta_num", "eta_gest", "iterations", "shared_warmup",
-                          "head_warmup"),
-                "network": ACTIVATION_FIELDS}
 
 
 def program(cfg: Config, stage: StageConfig, *, encoder: str = "local",

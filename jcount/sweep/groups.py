@@ -8,12 +8,9 @@ import dataclasses
 import json
 from typing import NamedTuple
 
-from jcount.config import INIT_ONLY, Config
+from jcount.config import INIT_ONLY, LABELS, Config
 from jcount.engine import cost
 from jcount.engine.programs import ACTIVATION_FIELDS, VALUE_FIELDS, WIDTH_FIELDS
-
-# a config's labels: read by no program
-LABELS = ("study", "scale")
 
 
 class Group(NamedTuple):

@@ -85,8 +85,9 @@ _SWEEP_KEYS = {"description", "base", "scale", "seeds", "stages", "score", "pad"
 PRETRAINING_SOURCES = ("program", "cache")
 _NETWORK_FIELDS = {f.name for f in dataclasses.fields(NetworkConfig)}
 _STAGE_FIELDS = {f.name for f in dataclasses.fields(StageConfig)} - {"name"}
-_TOP_FIELDS = {"reduction", "eval_every", "train_batches", "test_batches", "rendering",
-               *config_mod.TRAINING_FIELDS}
+# a sweep sets every top-level field but the config's parts and its labels
+_TOP_FIELDS = {f.name for f in dataclasses.fields(Config)} - {
+    "network", "pretraining", "main", *config_mod.LABELS}
 
 class Sweep(NamedTuple):
     """A resolved sweep file: every point's config, and how they are grouped."""
