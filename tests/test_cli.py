@@ -232,3 +232,20 @@ def test_extends_of_no_study_names_no_file():
     assert str(e.value).endswith("known: 1, 2, 3")
     with pytest.raises(JcountError, match=r"\(or a study \.toml file\)"):
         studies.check_study("7")
+
+
+def test_a_study_file_sets_a_pretraining_stages_fields(tmp_path):
+    from jcount import JcountError, studies
+    path = tmp_path / "mine.toml"
+    path.write_text("extends = 2\n[pretraining.recitation_pretraining]\nshared_warmup = 50\n")
+    for scale in ("paper", "quick"):
+        cfg = studies.study_config(str(path), scale)
+        assert [s.shared_warmup for s in cfg.pretraining] == [0, 50]
+        assert cfg.pretraining_key() != studies.study_config(2, scale).pretraining_key()
+    path.write_text("extends = 2\n[pretraining.recitation]\nshared_warmup = 50\n")
+    with pytest.raises(JcountError, match=r"\[pretraining.recitation\]: no such pre-training "
+                                          r"stage; known: gesture_pretraining"):
+        studies.study_config(str(path))
+    path.write_text("extends = 2\n[pretraining.recitation_pretraining]\nwarmup = 50\n")
+    with pytest.raises(JcountError, match=r"unknown field\(s\) \['warmup'\]"):
+        studies.study_config(str(path))

@@ -3,7 +3,9 @@ the TOML files beside this module, at the paper's scale or a quick one.
 
 A study file holds ``study`` (1, 2 or 3: which of the paper's analyses apply), an optional
 ``description``, the ``[main]`` training stage (the fields of ``StageConfig``), optionally
-``[network]`` and top-level ``Config`` fields, and ``[quick]``: the quick scale's
+``[network]`` and top-level ``Config`` fields, ``[pretraining.NAME]`` tables (fields of
+the shared pre-training's stage NAME, e.g. ``shared_warmup``), and ``[quick]``: the quick
+scale's
 iteration counts (``main``, and ``lengths`` and ``refine`` of a length search's
 ``[main.search]``). ``pretraining.toml``
 holds the two pre-training sessions every study shares. ``jcount study FILE.toml`` runs a
@@ -25,8 +27,8 @@ from jcount.io import read_toml
 
 STUDIES = (1, 2, 3)
 
-_STUDY_KEYS = {"study", "description", "main", "quick", "network"} | {
-    f.name for f in dataclasses.fields(Config)} - {"pretraining", "scale", "study"}
+_STUDY_KEYS = {"study", "description", "main", "quick", "network", "pretraining"} | {
+    f.name for f in dataclasses.fields(Config)} - {"scale", "study"}
 
 
 def _packaged(name: str) -> dict:
@@ -120,7 +122,7 @@ def _inherited_quick(quick: dict, own: dict) -> dict:
 def study_config(study, scale: str = "paper", **overrides) -> Config:
     """Pre-training followed by the main training of ``study`` (1, 2, 3 or a study file)."""
     where, data = study_file(study)
-    if "pretraining" in data:  # a whole config (a sweep's best.toml): used as it is
+    if isinstance(data.get("pretraining"), list):  # a whole config (a sweep's best.toml)
         try:
             cfg = from_dict(data)
         except JcountError as e:
@@ -141,10 +143,22 @@ def study_config(study, scale: str = "paper", **overrides) -> Config:
     main.setdefault("name", "main")
     quick = _quick(where, data.get("quick", {}), {"main", "lengths", "refine"})
 
+    own_pre = data.get("pretraining", {})
+    if not isinstance(own_pre, dict) or not all(isinstance(v, dict) for v in own_pre.values()):
+        raise JcountError(f"{where}: [pretraining.NAME] tables set fields of the shared "
+                          f"pre-training's stages, got {own_pre!r}")
+
     def build(scale, main):
         d = pretraining_config(scale).to_dict()
+        stages = {st["name"]: st for st in d["pretraining"]}
+        for name, fields in own_pre.items():
+            if name not in stages:
+                raise JcountError(f"{where}: [pretraining.{name}]: no such pre-training "
+                                  f"stage; known: {', '.join(stages)}")
+            stages[name].update(fields)
         d.update({k: v for k, v in data.items()
-                  if k not in ("study", "description", "main", "quick", "network")})
+                  if k not in ("study", "description", "main", "quick", "network",
+                               "pretraining")})
         d["network"].update(data.get("network", {}))
         d.update(study=number, main=main)
         try:
@@ -168,7 +182,8 @@ def scale_changes(study, scale: str) -> list[str]:
     """What ``scale`` changes of the study's values as written (its paper scale): one
     line per changed field, e.g. "main.iterations 2000 -> 800", so that no value a user
     set is replaced without a word."""
-    if check_scale(scale) == "paper" or "pretraining" in study_file(study)[1]:
+    if check_scale(scale) == "paper" or isinstance(study_file(study)[1].get("pretraining"),
+                                                   list):
         return []
     paper, cfg = study_config(study, "paper"), study_config(study, scale)
     lines = []
