@@ -129,7 +129,7 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
         t = state["step"] + 1
         out = {}
         for i, name in enumerate(("number", "gesture")):
-            d, _ = optim.adam_direction(state[name], grads[name], t)
+            d, _ = optim.adam_direction(state[name], grads[name], t, cfg.adam)
             for layer in params:
                 for leaf in params[layer]:
                     w = params[layer][leaf]
@@ -148,7 +148,7 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
         return out
 
     step = lambda p, s, b: learning.train_step(p, s, net, scene, b, etas, learning.Step(
-        optimizer=cfg.optimizer, feedback=cfg.feedback))
+        optimizer=cfg.optimizer, feedback=cfg.feedback, adam=cfg.adam))
     if variant == "one-state":
         def step(p, s, b):
             """One Adam state for the summed update: Adam of eta_num/eta_gest * g_num +
@@ -159,7 +159,7 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
             w = etas[0] / etas[1]
             g, = pull(learning.Losses(w, jnp.ones(())))
             t = s["step"] + 1
-            d, new = optim.adam_direction(s["gesture"], g, t)
+            d, new = optim.adam_direction(s["gesture"], g, t, cfg.adam)
             p = jax.tree.map(lambda a, x: a - etas[1] * x, p, d)
             return p, {"number": s["number"], "gesture": new, "step": t}, ls
     return jax.jit(step), jax.jit(stats)
@@ -167,11 +167,11 @@ def _step_fn(cfg, scene, skills, etas, variant: str = "defaults"):
 
 def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "paper",
                variant: str = "defaults", trigger_init_scale: float = 1.0) -> dict:
-    if variant.startswith("epsilon-"):          # Adam's epsilon, read when traced
-        optim.ADAM = (*optim.ADAM[:2], float(variant.split("-", 1)[1]))
     cfg = _config(conv_bias_init, scale, trigger_init_scale)
     scene = render.scene_of(cfg)
     params_all, _ = cache.pretrain(cfg, seeds)
+    if variant.startswith("epsilon-"):          # the main training's Adam epsilon alone
+        cfg = dataclasses.replace(cfg, adam_epsilon=float(variant.split("-", 1)[1]))
     keys = data.seed_keys(seeds)
     train = data.training_sets(cfg, keys)
     skills = jnp.asarray([SKILLS.index(s) for s in cfg.main.skills], jnp.int32)
@@ -179,7 +179,7 @@ def instrument(seeds, iterations: int, conv_bias_init: float, scale: str = "pape
     step, stats = _step_fn(cfg, scene, cfg.main.skills, etas, variant)
     probes = [p for p in PROBES if p <= iterations]
     result = {"seeds": list(seeds), "iterations": iterations, "scale": scale,
-              "variant": variant, "adam": list(optim.ADAM),
+              "variant": variant, "adam": list(cfg.adam),
               "conv_bias_init": conv_bias_init, "trigger_init_scale": trigger_init_scale,
               "probes": probes, "skills": list(SKILLS),
               "pointing_error_kinds": ["stopped early (base)", "a column off",

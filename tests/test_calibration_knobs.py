@@ -386,3 +386,13 @@ def test_optimizer_names_are_one_registry_that_refuses_the_unknown():
     assert optim.of("sgd", 0.9).init({"w": jnp.zeros(2)})["velocity"]["w"].shape == (2,)
     with pytest.raises(ValueError, match="unknown optimizer 'rmsprop'; known: sgd, adam"):
         optim.of("rmsprop")
+    # Adam's constants are the config's, read where a program is made
+    cfg = Config(adam_epsilon=1e-3)
+    from jcount import studies
+    study = dataclasses.replace(studies.study_config(2, "quick"), adam_epsilon=1e-3)
+    assert programs.program(study, study.main).step.adam == (0.9, 0.999, 1e-3) == cfg.adam
+    assert "adam_epsilon" not in Config().to_dict()          # the digests of before
+    with pytest.raises(JcountError, match="adam_beta2: must be in"):
+        Config(adam_beta2=1.0)
+    with pytest.raises(JcountError, match="adam_epsilon: must be > 0"):
+        Config(adam_epsilon=0.0)

@@ -148,15 +148,15 @@ def _etas(cfg):
     return stage_etas(cfg, cfg.main)
 
 
-def _optimizers(cfg, model, eps: float = 1e-7, fused: bool = False):
+def _optimizers(cfg, model, eps: float | None = None, fused: bool = False):
     """The config's update as torch optimizers: [(optimizer, which loss)], ``None`` for
     the rates' weighted sum (SGD)."""
     import torch
 
-    from jcount.engine.optim import ADAM
+    eps = cfg.adam_epsilon if eps is None else eps
     eta_num, eta_gest = _etas(cfg)
     if cfg.optimizer == "adam":
-        make = lambda lr: torch.optim.Adam(model.parameters(), lr=lr, betas=ADAM[:2],
+        make = lambda lr: torch.optim.Adam(model.parameters(), lr=lr, betas=cfg.adam[:2],
                                            eps=eps, fused=fused)
         return [(make(eta_num), 0), (make(eta_gest), 1)]
     if cfg.optimizer == "sgd":
@@ -278,8 +278,8 @@ def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
     Net, losses = _torch_model(cfg, banks)
     model = Net()
     to_torch(model, params)
-    from jcount.engine.optim import ADAM
-    eps = ADAM[2] / math.sqrt(1 - ADAM[1])           # Keras' epsilon at step 1 (above)
+    _, beta2, epsilon = cfg.adam
+    eps = epsilon / math.sqrt(1 - beta2)              # Keras' epsilon at step 1 (above)
     ce, sse = _step(cfg, model, losses, _optimizers(cfg, model, eps=eps),
                     _tensors(batches)[0])
     after = from_torch(model)

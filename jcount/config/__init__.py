@@ -197,6 +197,11 @@ class Config:
     rendering: str = knob("standard", before="standard")
     optimizer: str = knob("adam", calibrated=True)
     momentum: float = knob(0.0, calibrated=True)
+    # Adam's constants (Keras' defaults): read when a program is traced, so config
+    # fields, never module globals an experiment could assign
+    adam_beta1: float = knob(0.9, before=0.9)
+    adam_beta2: float = knob(0.999, before=0.999)
+    adam_epsilon: float = knob(1e-7, before=1e-7)
     rate_scale: float = knob(2.0, role="traced", calibrated=True)
     eval_every: int = knob(50)      # iterations per jitted chunk and between evaluations
     train_batches: int = knob(1000)
@@ -219,6 +224,11 @@ class Config:
         """The fields the digests see: those not at their value from before they
         existed (``BEFORE``), so every config's digest is what it was before."""
         return _leave_out(self, lambda f, before, default: True, flat=True)
+
+    @property
+    def adam(self) -> tuple[float, float, float]:
+        """Adam's (beta_1, beta_2, epsilon)."""
+        return (self.adam_beta1, self.adam_beta2, self.adam_epsilon)
 
     def pretraining_key(self) -> str:
         """A digest of everything that decides a seed's pre-trained network."""

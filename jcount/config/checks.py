@@ -170,6 +170,13 @@ def validate(cfg) -> None:
         fail("momentum", f"must be in [0, 1), got {cfg.momentum}")
     if cfg.momentum and cfg.optimizer != "sgd":
         fail("momentum", f"is sgd's; {cfg.optimizer} has its own (got {cfg.momentum})")
+    for name in ("adam_beta1", "adam_beta2"):
+        _check_rate(name, getattr(cfg, name))
+        if getattr(cfg, name) >= 1:
+            fail(name, f"must be in [0, 1), got {getattr(cfg, name)}")
+    _check_rate("adam_epsilon", cfg.adam_epsilon)
+    if cfg.adam_epsilon == 0:
+        fail("adam_epsilon", "must be > 0 (it keeps a zero gradient's step finite)")
     _check_rate("rate_scale", cfg.rate_scale)
     if cfg.rate_scale == 0:
         fail("rate_scale", "must be > 0 (it multiplies every stage's rates)")

@@ -92,6 +92,7 @@ class Step(NamedTuple):
     feedback: str = "closed"      # ``Config.feedback``
     optimizer: str = "sgd"        # ``Config.optimizer`` (``optim.of``)
     momentum: float = 0.0         # ``Config.momentum``
+    adam: tuple = optim.ADAM      # ``Config.adam``
 
 
 def gradients(loss, params, etas: jax.Array, per_loss: bool, train_number: bool):
@@ -169,7 +170,7 @@ def train_step(params, opt_state: dict, net: NetworkConfig, scene: render.Scene,
     Returns (params, opt_state, losses)."""
     loss = lambda p: losses(p, net, scene, batch, step.reduction, step.encoder,
                             step.feedback, closed, puppet_hand)[0]
-    opt = optim.of(step.optimizer, step.momentum)
+    opt = optim.of(step.optimizer, step.momentum, step.adam)
     grads, ls = gradients(loss, params, etas, opt.per_loss, step.train_number)
     delta, opt_state = opt.update(grads, opt_state, etas)
     return apply(params, delta, grad_mask, step.train_number, scales), opt_state, ls

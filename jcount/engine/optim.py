@@ -20,7 +20,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-ADAM = (0.9, 0.999, 1e-7)   # Keras: beta_1, beta_2, epsilon
+ADAM = (0.9, 0.999, 1e-7)   # Keras: beta_1, beta_2, epsilon (``Config.adam``'s defaults)
 
 
 class Optimizer(NamedTuple):
@@ -45,10 +45,11 @@ def sgd(momentum: float = 0.0) -> Optimizer:
     return Optimizer(False, init, update)
 
 
-def adam_direction(state: dict, g, t):
+def adam_direction(state: dict, g, t, constants=ADAM):
     """One Adam moment update of ``state`` ({"m", "v"}) by gradient ``g`` at step t (1, 2,
-    ...): (the direction alpha_t / eta, the new state)."""
-    b1, b2, eps = ADAM
+    ...) with ``constants`` (beta_1, beta_2, epsilon): (the direction alpha_t / eta, the
+    new state)."""
+    b1, b2, eps = constants
     m = jax.tree.map(lambda m, g: b1 * m + (1 - b1) * g, state["m"], g)
     v = jax.tree.map(lambda v, g: b2 * v + (1 - b2) * g * g, state["v"], g)
     t = t.astype(jnp.float32)
@@ -57,7 +58,7 @@ def adam_direction(state: dict, g, t):
     return step, {"m": m, "v": v}
 
 
-def adam() -> Optimizer:
+def adam(constants=ADAM) -> Optimizer:
     def init(params):
         return {"number": {"m": _zeros(params), "v": _zeros(params)},
                 "gesture": {"m": _zeros(params), "v": _zeros(params)},
@@ -66,12 +67,12 @@ def adam() -> Optimizer:
     def update(grads, state, etas):
         g_num, g_ges = grads
         t = state["step"] + 1
-        d_ges, s_ges = adam_direction(state["gesture"], g_ges, t)
+        d_ges, s_ges = adam_direction(state["gesture"], g_ges, t, constants)
         if g_num is None:
             s_num = state["number"]
             step = jax.tree.map(lambda b: etas[1] * b, d_ges)
         else:
-            d_num, s_num = adam_direction(state["number"], g_num, t)
+            d_num, s_num = adam_direction(state["number"], g_num, t, constants)
             step = jax.tree.map(lambda a, b: etas[0] * a + etas[1] * b, d_num, d_ges)
         return step, {"number": s_num, "gesture": s_ges, "step": t}
     return Optimizer(True, init, update)
@@ -79,12 +80,13 @@ def adam() -> Optimizer:
 
 # The optimizers by the name a config gives (``Config.optimizer``; config.checks'
 # OPTIMIZERS lists the same names, tested): each makes its pair from the momentum.
-OPTIMIZERS = {"sgd": sgd, "adam": lambda momentum=0.0: adam()}
+OPTIMIZERS = {"sgd": lambda momentum=0.0, constants=ADAM: sgd(momentum),
+              "adam": lambda momentum=0.0, constants=ADAM: adam(constants)}
 
 
-def of(name: str, momentum: float = 0.0) -> Optimizer:
-    """The optimizer a config names (``Config.optimizer``, ``Config.momentum``); an
-    unknown name is refused, never read as another."""
+def of(name: str, momentum: float = 0.0, constants=ADAM) -> Optimizer:
+    """The optimizer a config names (``Config.optimizer``, ``Config.momentum``,
+    ``Config.adam``); an unknown name is refused, never read as another."""
     if name not in OPTIMIZERS:
         raise ValueError(f"unknown optimizer {name!r}; known: {', '.join(OPTIMIZERS)}")
-    return OPTIMIZERS[name](momentum)
+    return OPTIMIZERS[name](momentum, tuple(constants))

@@ -106,7 +106,7 @@ def program(cfg: Config, stage: StageConfig, *, encoder: str = "local",
     traced = frozenset(traced) - {"lengths"}
     step = learning.Step(train_number=stage.train_number, reduction=cfg.reduction,
                          encoder=encoder, feedback=cfg.feedback, optimizer=cfg.optimizer,
-                         momentum=cfg.momentum)
+                         momentum=cfg.momentum, adam=cfg.adam)
     return Program(_program_network(cfg.network, traced), step, tuple(stage.skills),
                    stage.schedule is not None, stage.puppet_errors, cfg.eval_every,
                    cfg.train_batches, batch, traced,
