@@ -120,3 +120,39 @@ def test_no_test_module_imports_another():
                 found += [f"{path.name}: import {a.name}" for a in node.names
                           if a.name in names]
     assert not found, found
+
+
+# What the docs name that no checkout holds: the outputs their commands write (git
+# ignores them) and a placeholder
+DOC_OUTPUTS = {"results/paper", "results/study2-quick/", "results/evidence/NAME.json",
+               "results/study"}
+
+
+def test_every_path_the_docs_name_exists():
+    """Each repository path in backquotes in the README, docs/ and results/README.md is
+    in the tree (a moved module or a removed file shows here), but the outputs their
+    commands write."""
+    import re
+    root = PACKAGE.parent
+    pattern = re.compile(r"`((?:jcount|experiments|sweeps|tests|notebooks|docs|results)/"
+                         r"[A-Za-z0-9_./{},*-]+)")
+
+    def expand(path):                       # study{1,2,3}.toml: each of the three
+        m = re.search(r"\{([^}]*)\}", path)
+        if not m:
+            return [path]
+        return [q for alt in m.group(1).split(",")
+                for q in expand(path[:m.start()] + alt + path[m.end():])]
+
+    def exists(path):
+        return any(list(where.glob(path)) if "*" in path else (where / path).exists()
+                   for where in (root, root / "results"))
+
+    missing = []
+    for doc in ("README.md", "docs/architecture.md", "docs/decisions.md",
+                "results/README.md", "pyproject.toml"):
+        for m in pattern.finditer((root / doc).read_text()):
+            for path in expand(m.group(1).rstrip(".,")):
+                if path not in DOC_OUTPUTS and not exists(path):
+                    missing.append(f"{doc}: {path}")
+    assert not missing, missing
