@@ -20,7 +20,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, training
 from jcount.runfolder.metrics import select
 
@@ -40,7 +40,8 @@ def compare(names, seeds) -> dict:
         conv, h3, h4 = CHOICES[name]
         net = dataclasses.replace(UNCALIBRATED["network"], conv_activation=conv,
                                   hidden3_activation=h3, hidden4_activation=h4)
-        cfg = studies.pretraining_config("paper", **{**UNCALIBRATED, "network": net})
+        cfg = before_phase5(studies.pretraining_config(
+            "paper", **{**UNCALIBRATED, "network": net}))
         t = time.time()
         params = data.init_params(cfg, data.seed_keys(seeds))
         with tempfile.TemporaryDirectory() as tmp:

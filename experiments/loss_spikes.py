@@ -31,6 +31,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
+from jcount.config import before_phase5
 from jcount.engine import data, learning, optim, programs
 from jcount.model.skills import SKILLS
 from jcount.scene import layouts as layouts_mod
@@ -128,7 +129,7 @@ def count(dirs) -> list[dict]:
 def _pretraining_config(conv_bias_init: float | None):
     """The paper-scale pre-training, its conv biases from ``conv_bias_init`` (None: the
     default)."""
-    cfg = studies.pretraining_config("paper")
+    cfg = before_phase5(studies.pretraining_config("paper"))   # what it measured
     if conv_bias_init is None:
         return cfg
     return dataclasses.replace(cfg, network=dataclasses.replace(

@@ -35,7 +35,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import NetworkConfig
+from jcount.config import NetworkConfig, before_phase5
 from jcount.engine import cache, data, learning, optim, programs
 from jcount.engine.evaluation import batch_correct
 from jcount.model import network
@@ -50,7 +50,7 @@ PROBES = (0, 1, 2, 3, 5, 10, 20, 30, 50, 75, 100, 150, 200, 300, 400, 500)
 
 
 def _config(conv_bias_init: float, scale: str = "paper", trigger_init_scale: float = 1.0):
-    cfg = studies.study_config(2, scale)
+    cfg = before_phase5(studies.study_config(2, scale))   # what it measured (see main-dip.md)
     return dataclasses.replace(cfg, network=dataclasses.replace(
         cfg.network, conv_bias_init=conv_bias_init, trigger_init_scale=trigger_init_scale))
 

@@ -33,6 +33,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
+from jcount.config import before_phase5
 from jcount.engine import cache, training
 from jcount.runfolder.metrics import select
 
@@ -56,7 +57,7 @@ STEP = 50   # iterations per ramp step (one evaluation interval)
 
 def compare(n_seeds: int, iterations: int, conv_bias_init: float = 0.0) -> dict:
     seeds = list(range(n_seeds))
-    base = studies.study_config(2, "paper")
+    base = before_phase5(studies.study_config(2, "paper"))    # what it measured
     base = dataclasses.replace(base, network=dataclasses.replace(
         base.network, conv_bias_init=conv_bias_init))
     out = {"seeds": seeds, "iterations": iterations, "variants": {}}

@@ -29,7 +29,7 @@ import tqdm
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, devices, learning, programs
 from jcount.model.skills import skill_id
 from jcount.scene import render
@@ -107,7 +107,7 @@ def train_adam(cfg, stage, seeds, lr: float, scene: render.Scene):
 
 
 def measure(seeds, iterations: int, targets: str = "joint_limits") -> dict:
-    base = studies.pretraining_config("paper", **UNCALIBRATED)
+    base = before_phase5(studies.pretraining_config("paper", **UNCALIBRATED))
     stage = dataclasses.replace(base.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(base, pretraining=(stage,))
     scene = scene_with(scalings()[targets])

@@ -20,7 +20,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, learning, training
 from jcount.model.skills import SKILLS, nearest_posture
 from jcount.runfolder.metrics import select
@@ -31,7 +31,7 @@ from _common import write_result
 
 
 def measure(iterations: int, seed: int) -> dict:
-    cfg = studies.pretraining_config("paper", **UNCALIBRATED)
+    cfg = before_phase5(studies.pretraining_config("paper", **UNCALIBRATED))
     stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(cfg, pretraining=(stage,))
     p0 = data.init_params(cfg, data.seed_keys([seed]))

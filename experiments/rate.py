@@ -21,7 +21,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, training
 from jcount.runfolder.metrics import select
 
@@ -29,7 +29,7 @@ from _common import write_result
 
 
 def measure(factors, seeds, iterations: int) -> dict:
-    base = studies.pretraining_config("paper", **UNCALIBRATED)
+    base = before_phase5(studies.pretraining_config("paper", **UNCALIBRATED))
     out = {"iterations": iterations, "seeds": list(seeds), "paper_eta_gest":
            base.pretraining[0].eta_gest, "batch": 20, "reduction": base.reduction}
     for f in factors:

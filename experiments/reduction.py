@@ -19,7 +19,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, training
 from jcount.runfolder.metrics import select
 
@@ -29,7 +29,8 @@ from _common import write_result
 def compare(iterations: int, seed: int) -> dict:
     out = {"iterations": iterations, "seed": seed, "eta_gest": 0.004, "batch": 20}
     for reduction in ("sum", "mean"):
-        cfg = studies.pretraining_config("paper", reduction=reduction, **UNCALIBRATED)
+        cfg = before_phase5(studies.pretraining_config("paper", reduction=reduction,
+                                                       **UNCALIBRATED))
         stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
         cfg = dataclasses.replace(cfg, pretraining=(stage,))
         t = time.time()

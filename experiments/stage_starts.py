@@ -53,11 +53,14 @@ from _common import write_result
 PROBES = (0, 1, 2, 5, 10, 20, 50, 100, 150, 200, 300, 500)
 DENSE = 20          # every iteration's step statistics up to here, then at the probes
 SEEDS = (5100, 5101, 5102, 5103, 5104, 5105)   # used by no study, sweep or probe before
+# every variant names both knobs, so that it means the same whatever the defaults are
+# ("defaults": those before calibration phase 5)
+_BEFORE5 = {"network.trigger_value": 1.0, "recitation_pretraining.shared_warmup": 0}
 VARIANTS = {
-    "defaults": {},
-    "trigger-3": {"network.trigger_value": 3.0},
-    "trigger-10": {"network.trigger_value": 10.0},
-    "warmup-300": {"recitation_pretraining.shared_warmup": 300},
+    "defaults": dict(_BEFORE5),
+    "trigger-3": {**_BEFORE5, "network.trigger_value": 3.0},
+    "trigger-10": {**_BEFORE5, "network.trigger_value": 10.0},
+    "warmup-300": {**_BEFORE5, "recitation_pretraining.shared_warmup": 300},
     "trigger-10+warmup-300": {"network.trigger_value": 10.0,
                               "recitation_pretraining.shared_warmup": 300},
     # the main start's first steps: the whole network's rate warmed up there

@@ -27,7 +27,7 @@ import numpy as np
 
 import jcount
 from jcount import studies
-from jcount.config import UNCALIBRATED
+from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, training
 from jcount.model.skills import SKILLS
 from jcount.runfolder.metrics import select
@@ -78,7 +78,7 @@ def gesture_summary(acc: np.ndarray) -> dict:
 
 
 def measure(seeds, iterations: int, names=None) -> dict:
-    base = studies.pretraining_config("paper", **UNCALIBRATED)
+    base = before_phase5(studies.pretraining_config("paper", **UNCALIBRATED))
     stage = dataclasses.replace(base.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(base, pretraining=(stage,))
     out = {"iterations": iterations, "seeds": list(seeds), "eta_gest": stage.eta_gest,

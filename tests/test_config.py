@@ -276,3 +276,17 @@ def test_every_config_field_declares_its_role():
         assert dataclasses.replace(cfg, **change).pretraining_key() != cfg.pretraining_key()
     assert dataclasses.replace(cfg, study=2, scale="quick").pretraining_key() \
         == cfg.pretraining_key()
+
+
+def test_before_phase5_pins_the_stage_starts_knobs():
+    """The evidence experiments from before calibration phase 5 measure what they did,
+    whatever today's defaults: the trigger's on-value 1 and no head-first start."""
+    from jcount.config import before_phase5, with_stage_fields
+    cfg = before_phase5(studies.study_config(2, "paper"))
+    assert cfg.network.trigger_value == 1.0
+    assert [s.shared_warmup for s in cfg.stages] == [0, 0, 0]
+    moved = with_stage_fields(cfg, {"recitation_pretraining": {"shared_warmup": 300},
+                                    "main": {"head_warmup": 50}})
+    assert [(s.shared_warmup, s.head_warmup) for s in moved.stages] == [(0, 0), (300, 0),
+                                                                        (0, 50)]
+    assert before_phase5(moved).pretraining_key() == cfg.pretraining_key()

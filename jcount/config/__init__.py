@@ -267,6 +267,28 @@ UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
                 "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0,
                 "network": NetworkConfig(conv_bias_init=0.0)}
 
+def with_stage_fields(cfg: Config, stages: dict) -> Config:
+    """``cfg`` with fields of its stages set by name ({stage name: {field: value}})."""
+    pre = tuple(dataclasses.replace(s, **stages.get(s.name, {})) for s in cfg.pretraining)
+    main = (dataclasses.replace(cfg.main, **stages.get(cfg.main.name, {}))
+            if cfg.main is not None else None)
+    return dataclasses.replace(cfg, pretraining=pre, main=main)
+
+
+# The stage starts' knobs as every run before calibration phase 5 had them (the
+# trigger units' on-value, the recitation pre-training's head-first start): what the
+# evidence experiments before it measured against, and the uncalibrated studies keep.
+BEFORE_PHASE5 = {"network": {"trigger_value": 1.0},
+                 "stages": {"recitation_pretraining": {"shared_warmup": 0}}}
+
+
+def before_phase5(cfg: Config) -> Config:
+    """``cfg`` with the stage starts' knobs from before calibration phase 5."""
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(
+        cfg.network, **BEFORE_PHASE5["network"]))
+    return with_stage_fields(cfg, BEFORE_PHASE5["stages"])
+
+
 # Bump when a change to the code changes what a pre-trained network is (4: the per-step
 # accuracies join the metrics).
 PRETRAINING_VERSION = 4
