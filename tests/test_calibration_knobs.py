@@ -363,20 +363,21 @@ def test_trigger_value_is_the_trigger_rows_times_it(scene):
     h3 = SMALL.hidden3
     scaled = dict(params, hidden4=dict(params["hidden4"],
                                        w=params["hidden4"]["w"].at[h3:].multiply(2.0)))
-    at2 = dataclasses.replace(SMALL, trigger_value=2.0)
+    at1, at2 = (dataclasses.replace(SMALL, trigger_value=v) for v in (1.0, 2.0))
     for path in ("plain", "local"):
         run = lambda p, net: encoders.unroll(p, net, scene, balls, seqs, encoder=path)
-        a, b = run(params, at2), run(scaled, SMALL)
+        a, b = run(params, at2), run(scaled, at1)
         np.testing.assert_allclose(a.logits, b.logits, rtol=1e-5, atol=1e-5)
         np.testing.assert_array_equal(a.hand, b.hand)
-        assert not np.allclose(a.logits, run(params, SMALL).logits, atol=1e-3)
-    assert network.trigger_input(SMALL, seqs.targets.trigger) is seqs.targets.trigger
+        assert not np.allclose(a.logits, run(params, at1).logits, atol=1e-3)
+    assert network.trigger_input(at1, seqs.targets.trigger) is seqs.targets.trigger
     with pytest.raises(JcountError, match="network.trigger_value: must be > 0"):
         Config(network=dataclasses.replace(SMALL, trigger_value=0.0))
     keys = {Config(network=dataclasses.replace(SMALL, trigger_value=v)).pretraining_key()
             for v in (1.0, 10.0)}
     assert len(keys) == 2
-    assert "trigger_value" not in Config(network=SMALL).to_dict()["network"]
+    # at 1.0, the value before the knob, the digests are those of before it
+    assert "trigger_value" not in Config(network=at1)._keyed()["network"]
 
 
 def test_optimizer_names_are_one_registry_that_refuses_the_unknown():
