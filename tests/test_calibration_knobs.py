@@ -347,9 +347,11 @@ def test_shared_warmup_reaches_the_chunk_as_a_value():
     assert programs.program(cfg, stage).ramped
     assert not programs.program(cfg, dataclasses.replace(stage, shared_warmup=0)).ramped
     assert {"shared_warmup", "head_warmup"} <= set(programs.VALUE_FIELDS["stage"])
-    with pytest.raises(JcountError, match="shared_warmup: must be in 0..400"):
+    with pytest.raises(JcountError, match="shared_warmup: must be >= 0"):
         dataclasses.replace(cfg, pretraining=(cfg.pretraining[0], dataclasses.replace(
-            stage, shared_warmup=401)))
+            stage, shared_warmup=-1)))
+    # longer than its stage (a shortened protocol's): the ramp never ends
+    assert dataclasses.replace(stage, shared_warmup=401).shared_warmup == 401
 
 
 def test_trigger_value_is_the_trigger_rows_times_it(scene):

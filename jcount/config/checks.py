@@ -105,8 +105,9 @@ def _check_stage(where: str, stage, eval_every: int) -> None:
     if stage.puppet_errors and "puppet" not in stage.skills and stage.schedule is None:
         fail(f"{where}.puppet_errors", "makes the puppet err: the stage trains no puppet "
                                         "sequences (skills or a schedule)")
-    _check_int(f"{where}.shared_warmup", stage.shared_warmup, 0, stage.iterations)
-    _check_int(f"{where}.head_warmup", stage.head_warmup, 0, stage.iterations)
+    # a warm-up may outlast its stage (a shortened protocol's): its ramp then never ends
+    _check_int(f"{where}.shared_warmup", stage.shared_warmup, 0)
+    _check_int(f"{where}.head_warmup", stage.head_warmup, 0)
     if stage.search is not None:
         _check_search(f"{where}.search", stage, eval_every)
 
