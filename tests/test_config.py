@@ -62,7 +62,8 @@ def test_conv_bias_init_starts_the_conv_biases_and_keeps_old_digests(tmp_path):
     from jcount.model import network
     moved = studies.study_config(2, "paper")
     assert moved.network.conv_bias_init == -0.2      # calibration4's choice, the default
-    cfg = dataclasses.replace(moved, network=NetworkConfig(conv_bias_init=0.0))
+    cfg = config.before_phase5(dataclasses.replace(
+        moved, network=NetworkConfig(conv_bias_init=0.0)))
     # 0.0 is the value before the knob existed: the digests are those of before (Study 2
     # at paper scale as committed before the calibration's fourth phase), and the key
     # leaves the field out; -0.2 keys other networks

@@ -80,8 +80,9 @@ class NetworkConfig:
     # rate whatever its input, so an input of value c moves its route's effect into
     # Hidden 4 c times as fast: the gesture trigger's one row can then outgrow the
     # visual line's many routes, which the main training's first batches set against it
-    # (results/evidence/stage-starts.md). 1.0: the unit vector.
-    trigger_value: float = knob(1.0, before=1.0)
+    # (results/evidence/stage-starts.md). 10.0: calibration5's choice (the precondition
+    # alone); 1.0, the unit vector, is what every run before it used.
+    trigger_value: float = knob(10.0, before=1.0)
 
     def conv_shape(self) -> tuple[int, int]:
         """Spatial size after the valid convolution."""
@@ -265,7 +266,7 @@ VALUES = {"config": _fields_where(Config, lambda m: m["role"] == "traced"),
 TRAINING_FIELDS = _fields_where(Config, lambda m: m["calibrated"])
 UNCALIBRATED = {"feedback": "closed", "closed_share": 0.0, "targets": "limits",
                 "optimizer": "sgd", "momentum": 0.0, "rate_scale": 1.0,
-                "network": NetworkConfig(conv_bias_init=0.0)}
+                "network": NetworkConfig(conv_bias_init=0.0, trigger_value=1.0)}
 
 def with_stage_fields(cfg: Config, stages: dict) -> Config:
     """``cfg`` with fields of its stages set by name ({stage name: {field: value}})."""
