@@ -254,6 +254,8 @@ def load_npz(path: Path, what: str, advice: str = "delete it to start over"
 
 
 def json_safe(x):
+    if isinstance(x, np.generic):           # a numpy scalar (np.bool_, np.float64, ...)
+        return json_safe(x.item())
     if isinstance(x, dict):
         return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
