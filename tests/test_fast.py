@@ -295,3 +295,29 @@ def test_threefry_unrolled_gives_jax_default_bits():
                             check=True).stdout
     ours = np.asarray(jax.jit(lambda k: jax.random.bits(k, (64,)))(jax.random.key(7)))
     assert ours.tolist() == eval(theirs)
+
+
+def test_evaluation_program_takes_the_runs_encoder(monkeypatch):
+    """The host's evaluation program (``make_evaluate``) evaluates with the encoder the
+    run trains with: its "plain" program (``network.unroll``) gives the accuracies the
+    default "local" one gives, on a network lively enough that they are not all 0 or 1;
+    an unknown encoder is refused before anything compiles."""
+    import helpers
+    cfg = helpers.tiny(study=2)
+    keys = data.seed_keys([3, 4])
+    tests = data.test_sets(cfg, keys, 0)["all"]
+    scene = render.make_scene()
+    images = programs.render_tests()(scene, tests)
+    params = jax.vmap(helpers.lively)(data.init_params(cfg, keys))
+    args = (params, scene, tests, images, jnp.ones(2, bool), programs.net_values(cfg, 2))
+    from jcount.engine import evaluation
+    seen, correct = [], evaluation.batch_correct
+    monkeypatch.setattr(evaluation, "batch_correct", lambda *a, encoder="local", **k: (
+        seen.append(encoder), correct(*a, encoder=encoder, **k))[1])
+    local_acc = np.asarray(programs.make_evaluate(cfg)(*args))
+    plain_acc = np.asarray(programs.make_evaluate(cfg, encoder="plain")(*args))
+    assert "plain" in seen             # traced through the plain path, not the local one
+    np.testing.assert_array_equal(plain_acc, local_acc)
+    assert 0.0 < np.nanmean(local_acc) < 1.0 and len(np.unique(local_acc)) > 5
+    with pytest.raises(ValueError, match="unknown encoder 'fast'"):
+        programs.make_evaluate(cfg, encoder="fast")

@@ -17,7 +17,7 @@ import numpy as np
 from jcount.config import NetworkConfig
 from jcount.engine import learning
 from jcount.model import encoders
-from jcount.model.skills import SKILLS, nearest_posture
+from jcount.scene.skills import SKILLS, nearest_posture
 from jcount.runfolder.metrics import METRICS
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
@@ -70,15 +70,17 @@ def render_test(scene: render.Scene, test: Layouts) -> jax.Array:
 
 
 def evaluate(params, net: NetworkConfig, scene: render.Scene, test: Layouts,
-             images: jax.Array | None = None) -> jax.Array:
+             images: jax.Array | None = None, encoder: str = "local") -> jax.Array:
     """Accuracies [6 skills, 10 numerosities, 5 metrics] over a test set [n, 10, 11];
-    ``images``: its ``render_test`` (else rendered here)."""
+    ``images``: its ``render_test`` (else rendered here); ``encoder``: the run's
+    (``batch_correct``)."""
     n, per = test.columns.shape[:2]
     if images is None:
         images = render_test(scene, test)
     g = _group(n)
     groups = jax.tree.map(lambda a: a.reshape(n // g, g * per, *a.shape[2:]),
                           (test, images))
-    correct = jax.lax.map(lambda xs: batch_correct(params, net, scene, *xs), groups)
+    correct = jax.lax.map(lambda xs: batch_correct(params, net, scene, *xs, encoder=encoder),
+                           groups)
     correct = correct.reshape(n // g, len(SKILLS), g, per, len(METRICS))
     return jnp.mean(correct.astype(jnp.float32), axis=(0, 2))

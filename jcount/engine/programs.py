@@ -18,8 +18,8 @@ from jcount.config import Config, NetworkConfig, StageConfig
 from jcount.config.checks import ACTIVATIONS
 from jcount.engine import evaluation, learning, optim
 from jcount.engine.devices import over_seeds, over_seeds_in_place
-from jcount.model import network, padding, puppet
-from jcount.model.skills import COUNTING, SKILLS, skill_id
+from jcount.model import encoders, network, padding, puppet
+from jcount.scene.skills import COUNTING, SKILLS, skill_id
 from jcount.runfolder.metrics import run_lengths
 from jcount.scene.layouts import Layouts
 
@@ -241,14 +241,18 @@ def init_opt_state(cfg: Config, params):
     return jax.vmap(opt.init)(params)
 
 
-def make_evaluate(cfg: Config, batch: int | None = None, traced: frozenset = frozenset()):
-    """The evaluation program (``_make_evaluate``); it depends on the network alone."""
+def make_evaluate(cfg: Config, batch: int | None = None, traced: frozenset = frozenset(),
+                  encoder: str = "local"):
+    """The evaluation program (``_make_evaluate``); it depends on the network and the
+    run's encoder (the one its training program takes, ``program(..., encoder=)``)."""
+    if encoder not in encoders.ENCODERS:
+        raise ValueError(f"unknown encoder {encoder!r}; known: {encoders.ENCODERS}")
     traced = frozenset(traced) & {"activations", "widths"}
-    return _make_evaluate(_program_network(cfg.network, traced), batch, traced)
+    return _make_evaluate(_program_network(cfg.network, traced), batch, traced, encoder)
 
 
 @functools.lru_cache(maxsize=32)
-def _make_evaluate(net, batch: int | None, traced: frozenset):
+def _make_evaluate(net, batch: int | None, traced: frozenset, encoder: str = "local"):
     """A jitted program: accuracies [R, 6, 10, 5] of all runs on a test set, from its
     layouts and its rendered images (``render_tests``); a run whose ``mask`` is False is
     not evaluated (NaN); ``values``: each run's network settings (``net_values``)."""
@@ -257,7 +261,7 @@ def _make_evaluate(net, batch: int | None, traced: frozenset):
         run_net, _ = _run_network(net, values, traced)
         nan = jnp.full((len(SKILLS), 10, len(evaluation.METRICS)), jnp.nan, jnp.float32)
         return jax.lax.cond(
-            on, lambda: evaluation.evaluate(params, run_net, scene, test, images),
+            on, lambda: evaluation.evaluate(params, run_net, scene, test, images, encoder),
             lambda: nan)
 
     def evaluate(params, scene, test, images, mask, values: NetValues):

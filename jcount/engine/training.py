@@ -23,7 +23,7 @@ from jcount.engine.devices import SEED_BATCH, make_runs, place_runs, take_runs
 from jcount.engine.programs import (RunValues, init_opt_state, make_chunk,
                                     make_evaluate, program, render_tests, run_values)
 from jcount.io import host_array
-from jcount.model.skills import COUNTING
+from jcount.scene.skills import COUNTING
 from jcount.platform import release_freed_memory
 from jcount.runfolder.metrics import TEST_SETS, empty_metrics, select
 from jcount.scene import render
@@ -265,7 +265,7 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     seed_batch = SEED_BATCH if seed_batch is None else seed_batch
     if values is None:
         values = {s.name: run_values(cfg, s, n) for s in stages}
-    evaluate = make_evaluate(cfg, seed_batch, traced)
+    evaluate = make_evaluate(cfg, seed_batch, traced, encoder)
     metrics = dict(resume.metrics) if resume else {}
     first_stage, first_chunk = (resume.stage, resume.chunks) if resume else (0, 0)
     release_freed_memory()         # what the program before freed, before this one's state
