@@ -21,7 +21,7 @@ import numpy as np
 from jcount import sweep as sweep_mod
 from jcount.findings.analysis import mean_ci
 from jcount.io import atomic_path, load_npz
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.runfolder.metrics import select
 
 STUDY_AXIS = "main.skills"

@@ -23,7 +23,7 @@ import jcount
 from jcount import studies
 from jcount.engine import cache, data, learning, optim, programs
 from jcount.engine.evaluation import batch_correct
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
 

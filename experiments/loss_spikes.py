@@ -33,7 +33,7 @@ import jcount
 from jcount import studies
 from jcount.config import before_phase5
 from jcount.engine import data, learning, optim, programs
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
 

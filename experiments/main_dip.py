@@ -39,7 +39,7 @@ from jcount.config import NetworkConfig, before_phase5
 from jcount.engine import cache, data, learning, optim, programs
 from jcount.engine.evaluation import batch_correct
 from jcount.model import network
-from jcount.model.skills import SKILLS, nearest_posture
+from jcount.scene.skills import SKILLS, nearest_posture
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
 

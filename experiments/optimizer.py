@@ -31,7 +31,7 @@ import jcount
 from jcount import studies
 from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, devices, learning, programs
-from jcount.model.skills import skill_id
+from jcount.scene.skills import skill_id
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
 

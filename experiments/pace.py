@@ -22,7 +22,7 @@ import jcount
 from jcount import studies
 from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, learning, training
-from jcount.model.skills import SKILLS, nearest_posture
+from jcount.scene.skills import SKILLS, nearest_posture
 from jcount.runfolder.metrics import select
 from jcount.scene import render
 from jcount.scene.postures import BASE

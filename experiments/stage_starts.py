@@ -44,7 +44,7 @@ from jcount import studies
 from jcount.engine import cache, data, learning, programs
 from jcount.engine.evaluation import batch_correct
 from jcount.model import network
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import layouts as layouts_mod
 from jcount.scene import render
 

@@ -29,7 +29,7 @@ import jcount
 from jcount import studies
 from jcount.config import UNCALIBRATED, before_phase5
 from jcount.engine import data, training
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.runfolder.metrics import select
 from jcount.scene import kinematics, postures, render
 

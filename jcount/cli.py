@@ -89,8 +89,9 @@ def _cmd_study(args: argparse.Namespace) -> None:
     print(json.dumps(keep))
     print(f"wrote {out}/config.toml, metrics.npz, summary.json")
     if not args.no_report:
+        from jcount import studies
         from jcount.findings import report
-        report.write_report(out)
+        report.write_report(out, studies.description)
         print(f"wrote {out}/report.md and {out}/figures/")
 
 
@@ -106,10 +107,10 @@ def _cmd_paper(args: argparse.Namespace) -> None:
 
 
 def _cmd_report(args: argparse.Namespace) -> None:
-    from jcount import io
+    from jcount import io, studies
     from jcount.findings import report
     io.writable_dir(args.run_dir, "run folder")
-    path = report.write_report(args.run_dir)
+    path = report.write_report(args.run_dir, studies.description)
     print(f"wrote {path} and {path.parent / 'figures'}/")
 
 

@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jcount
-from jcount.model import skills
+from jcount.scene import skills
 from jcount.scene import layouts, postures, render
 from jcount.scene.sheet import sheet_images
 

@@ -8,7 +8,7 @@ from scipy import stats
 
 from jcount import JcountError, reference, studies
 from jcount.findings import analysis
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 
 # Three groups with means 2, 5, 8 and unit within-group variance: SSB = 54 (df 2),
 # SSW = 6 (df 6), so F = 27 and, for F(2, d), p = (1 + 2F/d)^(-d/2) = 10^-3.

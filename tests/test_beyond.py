@@ -15,7 +15,7 @@ from jcount.beyond.trace import trace
 from jcount.engine import cache, learning
 from jcount.findings import analysis
 from jcount.model import network, puppet
-from jcount.model.skills import skill_id, targets
+from jcount.scene.skills import skill_id, targets
 from jcount.scene import layouts, render
 from jcount.studies import run
 

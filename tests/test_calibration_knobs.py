@@ -12,7 +12,7 @@ from jcount import JcountError
 from jcount.config import UNCALIBRATED, Config
 from jcount.engine import learning, optim, programs
 from jcount.model import encoders, network
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import postures, render
 
 from helpers import SMALL, batch as _batch, lively as _lively, once
@@ -46,7 +46,7 @@ def test_teacher_forced_fast_paths_refuse_a_pointing_puppet(scene, monkeypatch):
     """Their frame table has no two-hand frames under teacher forcing: were a puppet
     sequence to point, its own hand would be dropped. Make it point: they refuse, and
     the plain path shows both hands."""
-    from jcount.model import skills
+    from jcount.scene import skills
     assert skills.own_and_puppet_hands() == ()
     monkeypatch.setattr(skills, "_POINTS", skills._POINTS | skills._PUPPET)
     assert skills.own_and_puppet_hands() == ("puppet",)

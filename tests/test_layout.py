@@ -14,7 +14,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "jcount"
 LAYERS = [
     ("base", ("jcount", "jcount.io", "jcount.platform", "jcount.reference")),
     ("scene", ("jcount.scene",)),
-    ("skills", ("jcount.model.skills",)),
+    ("skills", ("jcount.scene.skills",)),
     ("config", ("jcount.config", "jcount.studies")),       # the studies' files, read
     ("model", ("jcount.model",)),
     ("run folder", ("jcount.runfolder",)),
@@ -70,6 +70,22 @@ def test_each_module_imports_only_its_layer_and_below():
                 wrong.append(f"{name} ({LAYERS[_layer(name)][0]}) imports {dep} "
                              f"({LAYERS[_layer(dep)][0]})")
     assert not wrong, "\n".join(wrong)
+
+
+def test_no_two_folders_import_each_other():
+    """Folders are layers too: where a module of folder A imports one of folder B, no
+    module of B imports one of A (the top level's modules, the base and the command
+    line, are not a folder)."""
+    modules = _modules()
+    folder = lambda m: (modules[m].parent.name if modules[m].parent != PACKAGE else None)
+    uses = {}
+    for name, path in modules.items():
+        for dep in _imports(path, modules):
+            a, b = folder(name), folder(dep)
+            if a and b and a != b:
+                uses.setdefault((a, b), f"{name} imports {dep}")
+    both = [f"{uses[(a, b)]}; {uses[(b, a)]}" for a, b in uses if a < b and (b, a) in uses]
+    assert not both, "\n".join(both)
 
 
 def test_no_private_name_is_used_across_packages():

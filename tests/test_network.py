@@ -9,7 +9,7 @@ from jcount.config import NetworkConfig
 from jcount.engine import evaluation, learning
 from jcount.model import encoders, network
 from jcount.model.encoders import local
-from jcount.model.skills import N_STEPS, nearest_posture, targets
+from jcount.scene.skills import N_STEPS, nearest_posture, targets
 from jcount.scene import render
 
 from helpers import SMALL, batch as _batch, lively as _lively, once

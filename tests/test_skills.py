@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jcount import JcountError
-from jcount.model import skills
+from jcount.scene import skills
 from jcount.scene.postures import BASE, gesture_targets
 
 # 3 balls in columns 1, 4, 9 (rows arbitrary).

@@ -337,7 +337,7 @@ def test_kept_scores_by_hand():
     pointing's gesture and recitation's and do-nothing's words; "kept_lowest" their
     lowest. Iteration 0 and evaluations past 500 are not read, nor any other skill,
     metric or test set."""
-    from jcount.model.skills import SKILLS
+    from jcount.scene.skills import SKILLS
     from jcount.runfolder.metrics import METRICS, TEST_SETS
     from jcount.sweep.results import point_scores
     acc = np.ones((2, 13, len(TEST_SETS), len(SKILLS), 10, len(METRICS)))

@@ -48,7 +48,7 @@ def _data(cfg, n_batches: int, seed: int):
 
     from jcount.engine import learning
     from jcount.model import network
-    from jcount.model.skills import SKILLS
+    from jcount.scene.skills import SKILLS
     from jcount.scene import layouts, render
     scene = render.scene_of(cfg)
     data = layouts.dataset(jax.random.key(seed), n_batches)

@@ -20,7 +20,7 @@ from jcount.engine.data import seed_keys, test_sets
 from jcount.engine.evaluation import render_test
 from jcount.findings import analysis
 from jcount.model import puppet
-from jcount.model.skills import COUNTING, skill_id
+from jcount.scene.skills import COUNTING, skill_id
 from jcount.scene import render
 from jcount.scene.layouts import Layouts, numerosity
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jcount.model.skills import N_STEPS
+from jcount.scene.skills import N_STEPS
 from jcount.scene.postures import BASE
 
 WORD_ERRORS = ("skipped_word", "repeated_word", "stopped_early", "went_on", "after_count",

@@ -12,7 +12,7 @@ from jcount.findings import analysis
 from jcount.findings.plotting import pyplot
 from jcount.io import atomic_path
 from jcount.model import puppet
-from jcount.model.skills import COUNTING
+from jcount.scene.skills import COUNTING
 
 COLORS = {"count_point": "tab:blue", "count_nopoint": "tab:orange", "puppet": "tab:green",
           "recitation": "tab:grey"}

@@ -14,7 +14,7 @@ from jcount.beyond.beyond_statistics import LABEL, mci, paired, statistics
 from jcount.findings import analysis
 from jcount.io import atomic_path, code_commit, json_safe, load_npz, save_npz
 from jcount.model import puppet
-from jcount.model.skills import COUNTING, SKILLS
+from jcount.scene.skills import COUNTING, SKILLS
 
 def findings(st: dict) -> list[tuple[str, bool, str]]:
     """(statement, holds, numbers): what a researcher would ask of these analyses first,

@@ -9,7 +9,7 @@ from jcount import beyond
 from jcount.beyond import anatomy
 from jcount.findings import analysis
 from jcount.model import puppet
-from jcount.model.skills import COUNTING
+from jcount.scene.skills import COUNTING
 
 LABEL = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
          "puppet": "counting with a pointing puppet", "recitation": "recitation"}

@@ -17,7 +17,7 @@ import numpy as np
 from jcount import JcountError, beyond
 from jcount.engine import learning
 from jcount.findings import analysis, report
-from jcount.model.skills import N_STEPS, SKILLS, skill_id
+from jcount.scene.skills import N_STEPS, SKILLS, skill_id
 from jcount.scene import camera, render
 from jcount.scene.layouts import EMPTY, MAX_BALLS, Layouts
 from jcount.scene.postures import BASE

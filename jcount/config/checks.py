@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from jcount import JcountError
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import camera
 from jcount.scene.postures import TARGET_SCALINGS
 from jcount.scene.render import RENDERINGS

@@ -20,7 +20,7 @@ from jcount.config import NetworkConfig
 from jcount.engine import optim
 from jcount.model import encoders, network
 from jcount.model.encoders.conv import materialize
-from jcount.model.skills import Targets, targets
+from jcount.scene.skills import Targets, targets
 from jcount.scene import render
 from jcount.scene.layouts import Layouts
 

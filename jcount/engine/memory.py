@@ -10,7 +10,7 @@ import jax
 from jcount import JcountError
 from jcount.config import Config
 from jcount.model import network
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.runfolder.metrics import TEST_SETS
 from jcount.scene import camera
 

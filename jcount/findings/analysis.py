@@ -21,7 +21,7 @@ from scipy import stats
 from jcount import JcountError
 from jcount.config import Config
 from jcount.io import InUse, exclusive, load_npz, read_json
-from jcount.model.skills import COUNTING, SKILLS
+from jcount.scene.skills import COUNTING, SKILLS
 from jcount.reference import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 from jcount.runfolder.files import read_run_config
 from jcount.runfolder.metrics import METRICS, run_lengths, select

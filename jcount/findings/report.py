@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from jcount import reference, studies
+from jcount import reference
 from jcount import config as config_mod
 from jcount.findings import analysis
 from jcount.findings.analysis import LABELS, Run
 from jcount.findings.study_figures import SHORT, figures
 from jcount.io import atomic_path, json_safe
-from jcount.model.skills import COUNTING, SKILLS
+from jcount.scene.skills import COUNTING, SKILLS
 from jcount.runfolder.files import write_summary
 from jcount.runfolder.metrics import select
 
@@ -210,7 +210,10 @@ def _beyond_links(run: Run) -> list[str]:
     return ["", "## Beyond the paper", ""] + links if links else []
 
 
-def report_text(run: Run, st: dict, figs: list[str]) -> str:
+def report_text(run: Run, st: dict, figs: list[str], description: str = "") -> str:
+    """``description``: the study's (its file's ``description``), the report's first
+    words; a study is described by the layer that reads the study files
+    (``write_report(..., describe=)``)."""
     cfg = run.config
     study = cfg.study
     paper = reference.PAPER.get(study, {})
@@ -218,7 +221,8 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     at = st["by_length"][str(L)]
     pre = {s.name: run.metrics[s.name]["accuracy"][:, -1] for s in cfg.pretraining}
     lines = [f"# Study {study} report: {run.path.name}", "",
-             f"{studies.description(study)}. {st['seeds']} seeds, scale `{cfg.scale}`, "
+             (f"{description}. " if description else "")
+             + f"{st['seeds']} seeds, scale `{cfg.scale}`, "
              f"main training {cfg.main.iterations} iterations"
              + (f" (lengths {st['lengths']})" if len(st["lengths"]) > 1 else "") + ".",
              f"Rerun: `{rerun_command(run, st['seeds'])} "
@@ -290,8 +294,10 @@ def report_text(run: Run, st: dict, figs: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(run_dir: str | Path) -> Path:
-    """Figures, ``report.md`` and the statistics in ``summary.json`` of a study run."""
+def write_report(run_dir: str | Path, describe=None) -> Path:
+    """Figures, ``report.md`` and the statistics in ``summary.json`` of a study run;
+    ``describe``: study number -> its description (``studies.description``, passed by
+    the layers above, which read the study files)."""
     run = analysis.load_run(run_dir)
     st = analysis.study_statistics(run)
     figs = figures(run, st, run.path / "figures")
@@ -303,7 +309,8 @@ def write_report(run_dir: str | Path) -> Path:
         summary.setdefault("length", st["chosen_length"])   # summaries written before it
         write_summary(run.path / "summary.json", summary)
     with atomic_path(path) as tmp:
-        tmp.write_text(report_text(run, st, figs))
+        tmp.write_text(report_text(run, st, figs,
+                                   describe(run.config.study) if describe else ""))
     return path
 
 

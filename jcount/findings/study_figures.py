@@ -13,7 +13,7 @@ from jcount.findings import analysis
 from jcount.findings.analysis import LABELS, Run
 from jcount.findings.plotting import pyplot
 from jcount.io import atomic_path
-from jcount.model.skills import COUNTING, SKILLS
+from jcount.scene.skills import COUNTING, SKILLS
 from jcount.runfolder.metrics import select
 
 SHORT = {"count_point": "pointing", "count_nopoint": "no pointing", "puppet": "puppet"}

@@ -24,7 +24,7 @@ import jax.numpy as jnp
 
 from jcount.config import INIT_ONLY, NetworkConfig
 from jcount.config.checks import ACTIVATIONS, FEEDBACKS
-from jcount.model.skills import N_STEPS, MAX_WORD, Targets, nearest_posture
+from jcount.scene.skills import N_STEPS, MAX_WORD, Targets, nearest_posture
 from jcount.scene import postures, render
 
 N_WORDS = MAX_WORD + 1          # number words 0..10

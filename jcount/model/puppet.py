@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount.model.network import Sequences
-from jcount.model.skills import MAX_WORD, N_STEPS, skill_id, targets
+from jcount.scene.skills import MAX_WORD, N_STEPS, skill_id, targets
 from jcount.scene import layouts
 from jcount.scene.postures import BASE
 

@@ -13,7 +13,7 @@ from jcount import JcountError
 from jcount import config as config_mod
 from jcount.config import Config
 from jcount.io import atomic_path, json_safe, read_toml, save_npz
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.runfolder.metrics import METRICS, TEST_SETS
 
 

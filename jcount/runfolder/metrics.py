@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from jcount.config import Config, StageConfig
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.scene import layouts
 
 TEST_SETS = tuple(layouts.ROW_SETS)          # ("all", "close", "far")

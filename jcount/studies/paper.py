@@ -107,7 +107,7 @@ def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = 
         t = time.time()
         run.run_study(configs[n], seeds, out / names[n], resume=states[n] == "resume",
                       progress=progress, source=str(n))
-        report.write_report(out / names[n])
+        report.write_report(out / names[n], studies.description)
         timing[f"study{n}"] = round(time.time() - t, 1) + (
             timing.get(f"study{n}", 0.0) if states[n] == "resume" else 0.0)
         _write_timing(out, timing)

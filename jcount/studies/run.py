@@ -29,7 +29,7 @@ from jcount.engine.training import RunInterrupted, clock_summary, run_stages
 from jcount.findings import analysis
 from jcount.io import (InUse, atomic_path, code_commit, exclusive, json_safe, load_npz,
                        save_npz)
-from jcount.model.skills import COUNTING, SKILLS
+from jcount.scene.skills import COUNTING, SKILLS
 from jcount.runfolder.files import (RUN_FILES, read_run_config, run_config_toml,
                                     write_metrics, write_summary)
 from jcount.runfolder.metrics import merge_parts, replace_runs, select

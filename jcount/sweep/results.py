@@ -11,7 +11,7 @@ import numpy as np
 from jcount import JcountError
 from jcount.findings.analysis import mean_ci
 from jcount.io import read_json
-from jcount.model.skills import SKILLS
+from jcount.scene.skills import SKILLS
 from jcount.runfolder.metrics import select
 from jcount.sweep.spec import KEPT, SCORES, Sweep
 

@@ -16,7 +16,7 @@ from jcount.config.checks import SCALES
 from jcount.engine.memory import available_bytes, estimated_bytes
 from jcount.engine.programs import VALUE_FIELDS
 from jcount.io import read_toml
-from jcount.model.skills import COUNTING
+from jcount.scene.skills import COUNTING
 from jcount.sweep.groups import Group, make_groups
 
 

@@ -15,9 +15,9 @@ from __future__ import annotations
 import jax
 
 from jcount.config import NetworkConfig
-from jcount.model import network, skills
+from jcount.model import network
 from jcount.model.encoders.loop import decisions, fast_unroll
-from jcount.scene import render
+from jcount.scene import render, skills
 
 ENCODERS = ("local", "variants", "plain")
 
