@@ -114,9 +114,11 @@ def test_findings_table_rows(whole):
     for n in (1, 2, 3):
         st = analysis.study_statistics(analysis.load_run(out / names[n]))
         at = st["by_length"][str(st["chosen_length"])]
-        for finding, ok, _ in report.findings(n, at):
-            row = next(r for r in table if r.startswith(f"| Study {n} | {finding} |"))
-            assert row.endswith(f"| {'yes' if ok else 'no'} |"), row
+        found = report.findings(n, at)
+        assert [f.id for f in found] == [k for k, of in report.FINDINGS.items() if n in of]
+        for f in found:
+            row = next(r for r in table if r.startswith(f"| Study {n} | {f.statement} |"))
+            assert row.endswith(f"| {'yes' if f.holds else 'no'} |"), row
 
 
 def test_pretraining_and_kept_rows_by_hand():

@@ -88,6 +88,30 @@ def test_skill_names_and_unknown_skill():
         skills.skill_id("counting")
 
 
+def test_one_record_per_skill_and_every_table_derived_from_them():
+    """The arrays a program indexes by a skill id (JAX clamps an index past the end, so
+    a missing row would read its neighbour's) and the names the reports and figures use
+    are one row per skill, read from the one table of records; the labels are the
+    paper's conditions."""
+    from jcount.beyond import beyond_figures, beyond_statistics
+    from jcount.findings import analysis, study_figures
+    n = len(skills.RECORDS)
+    assert skills.SKILLS == tuple(r.name for r in skills.RECORDS) and n == 6
+    for table in (skills.TRIGGERS, skills._POINTS, skills._COUNTS, skills._RECITES,
+                  skills._PUPPET):
+        assert table.shape[0] == n
+    assert skills.COUNTING == ("count_point", "count_nopoint", "puppet")
+    for names in (analysis.LABELS, study_figures.SHORT, study_figures.COLORS,
+                  beyond_figures.SHORT, beyond_figures.COLORS, beyond_statistics.LABEL):
+        assert set(names) <= set(skills.SKILLS)
+    assert analysis.LABELS == {"count_point": "counting with pointing",
+                               "count_nopoint": "counting without pointing",
+                               "puppet": "counting with a pointing puppet"}
+    assert len(set(study_figures.COLORS.values())) == 3    # the conditions apart
+    with pytest.raises(KeyError):
+        skills.field_of("label", ["counting"])
+
+
 def test_nearest_posture():
     post = jnp.asarray(gesture_targets())
     assert skills.nearest_posture(post, post).tolist() == list(range(12))

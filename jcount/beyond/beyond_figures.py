@@ -12,12 +12,11 @@ from jcount.findings import analysis
 from jcount.findings.plotting import pyplot
 from jcount.io import atomic_path
 from jcount.model import puppet
+from jcount.scene import skills
 from jcount.scene.skills import COUNTING
 
-COLORS = {"count_point": "tab:blue", "count_nopoint": "tab:orange", "puppet": "tab:green",
-          "recitation": "tab:grey"}
-SHORT = {"count_point": "pointing", "count_nopoint": "no pointing", "puppet": "puppet",
-         "recitation": "recitation"}
+COLORS = skills.field_of("colour", COUNTING + ("recitation",))
+SHORT = skills.field_of("short", COUNTING + ("recitation",))
 
 
 def _save(fig, path: Path) -> None:

@@ -9,10 +9,10 @@ from jcount import beyond
 from jcount.beyond import anatomy
 from jcount.findings import analysis
 from jcount.model import puppet
+from jcount.scene import skills
 from jcount.scene.skills import COUNTING
 
-LABEL = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
-         "puppet": "counting with a pointing puppet", "recitation": "recitation"}
+LABEL = skills.field_of("label", COUNTING + ("recitation",))
 NUMEROSITIES = np.arange(1, 11)
 
 

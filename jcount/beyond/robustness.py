@@ -36,8 +36,8 @@ def compare(run_dirs) -> dict:
     for r in runs:
         st = analysis.study_statistics(r)
         L = st["chosen_length"]
-        for q, ok, nums in report.findings(study, st["by_length"][str(L)]):
-            paper.setdefault(q, []).append((ok, nums))
+        for f in report.findings(study, st["by_length"][str(L)]):
+            paper.setdefault(f.statement, []).append((f.holds, f.numbers))
         where = beyond_report.default_out(r.path)
         found = (where / "beyond.json").exists()
         if found:

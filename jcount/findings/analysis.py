@@ -21,13 +21,13 @@ from scipy import stats
 from jcount import JcountError
 from jcount.config import Config
 from jcount.io import InUse, exclusive, load_npz, read_json
-from jcount.scene.skills import COUNTING, SKILLS
 from jcount.reference import CHILDREN, CHILDREN_MEAN, CHILDREN_N, CHILDREN_TRIALS
 from jcount.runfolder.files import read_run_config
 from jcount.runfolder.metrics import METRICS, run_lengths, select
+from jcount.scene import skills
+from jcount.scene.skills import COUNTING, SKILLS
 
-LABELS = {"count_point": "counting with pointing", "count_nopoint": "counting without pointing",
-          "puppet": "counting with a pointing puppet"}
+LABELS = skills.field_of("label", COUNTING)
 # files written before the per-step accuracies hold only the first three METRICS
 SMALL, LARGE = slice(0, 5), slice(5, 10)     # numerosities 1-5 and 6-10
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -75,8 +76,23 @@ def _greater(at: dict, a: str, b: str) -> bool:
     return _mean(at, a) > _mean(at, b) and _significant(at, pair)
 
 
-def findings(study: int, at: dict) -> list[tuple[str, bool, str]]:
-    """(the paper's finding, holds here, our numbers) for a study's statistics ``at``."""
+class Finding(NamedTuple):
+    """One of the paper's findings, read on a study's statistics."""
+    id: str            # what the finding is about ("best", "distance", ...): FINDINGS
+    statement: str     # the paper's finding, in words
+    holds: bool        # whether it holds here
+    numbers: str       # our numbers for it
+
+
+# every finding's id, and the studies that state it (paper, "Experimental studies")
+FINDINGS = {"best": (1,), "worst": (1,), "puppet_as_pointing": (2,),
+            "above_nopoint": (2,), "order": (3,), "children": (3,),
+            "distance": (1, 2, 3), "set_size": (1, 2, 3)}
+
+
+def findings(study: int, at: dict) -> list[Finding]:
+    """The paper's findings for a study, each with whether it holds on the study's
+    statistics ``at`` and our numbers."""
     m = {s: _mean(at, s) for s in COUNTING}
     nums = ", ".join(f"{SHORT[s]} {_pct(m[s])}" for s in COUNTING)
     tk = at["tukey"]
@@ -84,37 +100,41 @@ def findings(study: int, at: dict) -> list[tuple[str, bool, str]]:
                        for a, b in (p.split("-") for p in PAIRS))
     out = []
     if study == 1:
-        out.append(("counting with pointing is best", m["count_point"] == max(m.values())
+        out.append(("best", "counting with pointing is best",
+                    m["count_point"] == max(m.values())
                     and _greater(at, "count_point", "count_nopoint")
                     and _greater(at, "count_point", "puppet"), f"{nums}; {tukeys}"))
-        out.append(("the puppet condition is worst", m["puppet"] == min(m.values()), nums))
+        out.append(("worst", "the puppet condition is worst",
+                    m["puppet"] == min(m.values()), nums))
     elif study == 2:
         same = not _significant(at, "count_point-puppet")
-        out.append(("puppet ~ pointing (no significant difference)", same,
-                    f"{nums}; pointing vs puppet {_fmt_p(tk['count_point-puppet'])}"))
-        out.append(("both above no pointing", _greater(at, "count_point", "count_nopoint")
+        out.append(("puppet_as_pointing", "puppet ~ pointing (no significant difference)",
+                    same, f"{nums}; pointing vs puppet {_fmt_p(tk['count_point-puppet'])}"))
+        out.append(("above_nopoint", "both above no pointing",
+                    _greater(at, "count_point", "count_nopoint")
                     and _greater(at, "puppet", "count_nopoint"), f"{nums}; {tukeys}"))
     elif study == 3:
-        out.append(("pointing > puppet > no pointing",
+        out.append(("order", "pointing > puppet > no pointing",
                     _greater(at, "count_point", "puppet")
                     and _greater(at, "puppet", "count_nopoint"), f"{nums}; {tukeys}"))
         ch = at["children"]
         same = all(_not_significant(ch[s]["p"]) for s in COUNTING)
-        out.append(("no condition differs from the children", same,
+        out.append(("children", "no condition differs from the children", same,
                     "; ".join(f"{SHORT[s]} {_fmt_t(ch[s])}" for s in COUNTING)))
     d = at["distance"]
-    out.append(("close rows counted at least as well as far rows (difference n.s.)",
+    out.append(("distance",
+                "close rows counted at least as well as far rows (difference n.s.)",
                 all(d[s]["close"] >= d[s]["far"] and _not_significant(d[s]["p"])
                     for s in ("count_point", "puppet")),
                 "; ".join(f"{SHORT[s]} close {_pct(d[s]['close'])} far {_pct(d[s]['far'])} "
                           f"{_fmt_t(d[s])}" for s in ("count_point", "puppet"))))
     z = at["set_size"]
-    out.append(("small sets (1-5) counted better than large (6-10), p < 0.001",
+    out.append(("set_size", "small sets (1-5) counted better than large (6-10), p < 0.001",
                 all(z[s]["small"] > z[s]["large"] and z[s]["p"] is not None
                     and z[s]["p"] < 0.001 for s in COUNTING),
                 "; ".join(f"{SHORT[s]} {_pct(z[s]['small'])} vs {_pct(z[s]['large'])} "
                           f"{_fmt_t(z[s])}" for s in COUNTING)))
-    return out
+    return [Finding(*f) for f in out]
 
 
 # ---------------------------------------------------------------------------------------
@@ -232,8 +252,8 @@ def report_text(run: Run, st: dict, figs: list[str], description: str = "") -> s
              f"words right) on the standard test set, per seed the mean over numerosities "
              f"1-10; tests over seeds (scipy.stats).", ""]
     lines += ["## The paper's findings, here", ""]
-    rows = [[f, "holds" if ok else "**does not hold**", nums]
-            for f, ok, nums in findings(study, at)]
+    rows = [[f.statement, "holds" if f.holds else "**does not hold**", f.numbers]
+            for f in findings(study, at)]
     lines += markdown_table([f"paper ({paper.get('figure', '')})", f"ours at L = {L}", "numbers"], rows)
     lines += ["", "## Pre-training (paper Fig. 7: all three skills almost perfect)", ""]
     rows = []

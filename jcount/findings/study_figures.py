@@ -13,11 +13,12 @@ from jcount.findings import analysis
 from jcount.findings.analysis import LABELS, Run
 from jcount.findings.plotting import pyplot
 from jcount.io import atomic_path
-from jcount.scene.skills import COUNTING, SKILLS
 from jcount.runfolder.metrics import select
+from jcount.scene import skills
+from jcount.scene.skills import COUNTING, SKILLS
 
-SHORT = {"count_point": "pointing", "count_nopoint": "no pointing", "puppet": "puppet"}
-COLORS = {"count_point": "tab:blue", "count_nopoint": "tab:orange", "puppet": "tab:green"}
+SHORT = skills.field_of("short", COUNTING)
+COLORS = skills.field_of("colour", COUNTING)
 
 
 def _band(ax, its, values, label, color, **kw):

@@ -24,21 +24,51 @@ from jcount.scene.postures import BASE
 
 N_STEPS = 15
 MAX_WORD = 10
-SKILLS = ("do_nothing", "pointing", "recitation", "count_point", "count_nopoint", "puppet")
-COUNTING = ("count_point", "count_nopoint", "puppet")
-# (visual trigger, gesture trigger, number trigger), the paper's Table 2.
-TRIGGERS = np.array([
-    (0, 0, 0),  # 1 do nothing
-    (1, 1, 0),  # 2 pointing
-    (0, 0, 1),  # 3 recitation
-    (1, 1, 1),  # 4 counting with pointing
-    (1, 0, 1),  # 5 counting without pointing
-    (1, 0, 1),  # 6 puppet (as 5, but a perfect hand is in the image)
-], np.float32)
-_POINTS = np.array([0, 1, 0, 1, 0, 0], bool)     # gesture target: point at the balls
-_COUNTS = np.array([0, 0, 0, 1, 1, 1], bool)     # number target: count the balls
-_RECITES = np.array([0, 0, 1, 0, 0, 0], bool)    # number target: recite 1..10
-_PUPPET = np.array([0, 0, 0, 0, 0, 1], bool)     # the puppet's hand is in the image too
+class Skill(NamedTuple):
+    """One skill of the paper's Table 2, with everything the code reads of it: its
+    triggers, what its targets ask, and how reports and figures name and draw it."""
+    name: str                  # its id in configs, metrics and files
+    triggers: tuple            # (visual trigger, gesture trigger, number trigger)
+    points: bool               # gesture target: point at the balls
+    counts: bool               # number target: count the balls
+    recites: bool              # number target: recite 1..10
+    puppet: bool               # the puppet's hand is in the image too
+    label: str                 # in reports ("counting with pointing")
+    short: str                 # in figures and short cells ("pointing")
+    colour: str                # in figures (matplotlib's)
+
+
+# The paper's Table 2, in its order (a skill's id is its row: the paper's number - 1).
+RECORDS = (
+    Skill("do_nothing", (0, 0, 0), False, False, False, False,
+          "do nothing", "do nothing", "tab:grey"),
+    Skill("pointing", (1, 1, 0), True, False, False, False,
+          "pointing", "pointing", "tab:grey"),
+    Skill("recitation", (0, 0, 1), False, False, True, False,
+          "recitation", "recitation", "tab:grey"),
+    Skill("count_point", (1, 1, 1), True, True, False, False,
+          "counting with pointing", "pointing", "tab:blue"),
+    Skill("count_nopoint", (1, 0, 1), False, True, False, False,
+          "counting without pointing", "no pointing", "tab:orange"),
+    # as counting without pointing, but a perfect hand is in the image
+    Skill("puppet", (1, 0, 1), False, True, False, True,
+          "counting with a pointing puppet", "puppet", "tab:green"),
+)
+SKILLS = tuple(s.name for s in RECORDS)
+COUNTING = tuple(s.name for s in RECORDS if s.counts)
+BY_NAME = {s.name: s for s in RECORDS}
+# the arrays a program indexes by a (traced) skill id: one row per record, derived here
+TRIGGERS = np.array([s.triggers for s in RECORDS], np.float32)
+_POINTS = np.array([s.points for s in RECORDS], bool)
+_COUNTS = np.array([s.counts for s in RECORDS], bool)
+_RECITES = np.array([s.recites for s in RECORDS], bool)
+_PUPPET = np.array([s.puppet for s in RECORDS], bool)
+
+
+def field_of(field: str, names=None) -> dict[str, object]:
+    """{skill name: its record's ``field``} for ``names`` (default: every skill), in
+    their order: the reports' labels, the figures' short names and colours."""
+    return {n: getattr(BY_NAME[n], field) for n in (SKILLS if names is None else names)}
 
 
 def own_and_puppet_hands() -> tuple[str, ...]:

@@ -187,15 +187,11 @@ def length_rows(st: dict) -> list[list[str]]:
 
 
 def _paper_numbers(study: int, finding: str) -> str:
-    """The paper's numbers for one of ``report.findings``'s statements, where it gives
-    them for this study."""
+    """The paper's numbers for one of ``report.findings`` (by its id), where it gives
+    them for this study: its per-condition tests, else its ANOVA and Tukey tests."""
     p = reference.PAPER[study]
-    if finding.startswith("close rows"):
-        return "; ".join(f"{report.SHORT[s]} {v}" for s, v in p.get("distance", {}).items())
-    if finding.startswith("small sets"):
-        return "; ".join(f"{report.SHORT[s]} {v}" for s, v in p.get("set_size", {}).items())
-    if finding.startswith("no condition"):
-        return "; ".join(f"{report.SHORT[s]} {v}" for s, v in p.get("children", {}).items())
+    if finding in ("distance", "set_size", "children"):
+        return "; ".join(f"{report.SHORT[s]} {v}" for s, v in p.get(finding, {}).items())
     return f"ANOVA {p['anova']}; Tukey " + "; ".join(
         f"{report.SHORT[a]} vs {report.SHORT[b]} {p['tukey'][f'{a}-{b}']}"
         for a, b in (q.split("-") for q in report.PAIRS))
@@ -207,13 +203,13 @@ def study_rows(study: int, st: dict) -> list[list[str]]:
     a = at["anova"]
     anova = report.fmt_stat(f"F({a['df'][0]}, {a['df'][1]})", a["F"], a["p"], a["df"][1])
     rows = []
-    for i, (finding, ok, nums) in enumerate(report.findings(study, at)):
-        ours = (f"L = {L}: " if study == 3 else "") + nums + (f"; ANOVA {anova}" if i == 0
-                                                              else "")
-        paper = _paper_numbers(study, finding)
+    for i, f in enumerate(report.findings(study, at)):
+        ours = (f"L = {L}: " if study == 3 else "") + f.numbers + (
+            f"; ANOVA {anova}" if i == 0 else "")
+        paper = _paper_numbers(study, f.id)
         if rows and paper == rows[0][2]:
             paper = "(as above)"
-        rows.append([f"Study {study}", finding, paper, ours, "yes" if ok else "no"])
+        rows.append([f"Study {study}", f.statement, paper, ours, "yes" if f.holds else "no"])
     return rows
 
 
