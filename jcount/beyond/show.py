@@ -17,8 +17,9 @@ import numpy as np
 from jcount import JcountError, beyond
 from jcount.engine import learning
 from jcount.findings import analysis, report
-from jcount.scene.skills import N_STEPS, SKILLS, skill_id
+from jcount.model import network
 from jcount.scene import camera, render
+from jcount.scene.skills import N_STEPS, SKILLS, skill_id
 from jcount.scene.layouts import EMPTY, MAX_BALLS, Layouts
 from jcount.scene.postures import BASE
 
@@ -110,8 +111,7 @@ def episode(run: analysis.Run, seed: int, skill: str = "count_point",
     seqs = learning.sequences(learning.Batch(lay, jnp.asarray([skill_id(skill)], jnp.int32)))
     balls = learning.ball_images(scene, lay)
     tr = beyond.trace_program(cfg.network, True)(params, scene, balls, seqs)
-    g = params["gesture"]
-    gesture = jax.nn.sigmoid(tr.hidden4 @ g["w"] + g["b"])
+    gesture = network.gesture_output(params["gesture"], tr.hidden4)
     tg = seqs.targets
     frames = jax.vmap(lambda own, pup: render.compose(scene, balls[0], tg.visual[0], own, pup))(
         tr.own[0], tr.puppet[0])

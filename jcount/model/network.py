@@ -166,14 +166,35 @@ def trigger_input(net: NetworkConfig, trigger: jax.Array) -> jax.Array:
     return trigger * jnp.asarray(net.trigger_value, trigger.dtype)
 
 
+# The recurrent cell and its two heads, defined once: the plain path below and the fast
+# paths' frame-table loop (``encoders.loop``) both call them. The fast paths' backward
+# pass (``encoders.loop.closed_loop``) is written out for this cell; a path that steps
+# another cell would take autodiff's.
+
+def elman_cell(act, x_in, h, u):
+    """Hidden 4, an Elman layer (paper Fig. 1b): ``act``(``x_in`` + h @ u), where
+    ``x_in`` is the step's input to Hidden 4 (Hidden 3's and the triggers' weighted
+    sums, the bias included) and ``h`` the context, Hidden 4's last state."""
+    return act(x_in + h @ u)
+
+
+def number_logits(number: Params, h: jax.Array) -> jax.Array:
+    """The Number layer's logits (its softmax is the loss's) of Hidden 4 ``h`` [..., h4]."""
+    return h @ number["w"] + number["b"]
+
+
+def gesture_output(gesture: Params, h: jax.Array) -> jax.Array:
+    """The Gesture layer's output (sigmoid) of Hidden 4 ``h`` [..., h4]."""
+    return jax.nn.sigmoid(h @ gesture["w"] + gesture["b"])
+
+
 def _elman_step(params: Params, net: NetworkConfig, h4, pre3, trigger):
     h3 = activate(net.hidden3_activation, pre3)
     x = jnp.concatenate([h3, trigger], axis=-1)
-    h4 = activate(net.hidden4_activation,
-        x @ params["hidden4"]["w"] + h4 @ params["hidden4"]["u"] + params["hidden4"]["b"])
-    logits = h4 @ params["number"]["w"] + params["number"]["b"]
-    gesture = jax.nn.sigmoid(h4 @ params["gesture"]["w"] + params["gesture"]["b"])
-    return h4, logits, gesture
+    h4 = elman_cell(lambda z: activate(net.hidden4_activation, z),
+                    x @ params["hidden4"]["w"] + params["hidden4"]["b"], h4,
+                    params["hidden4"]["u"])
+    return h4, number_logits(params["number"], h4), gesture_output(params["gesture"], h4)
 
 
 class Hands(NamedTuple):

@@ -53,8 +53,8 @@ def scan_loop(G, c, U, wg, bg, gestures, row0, pair0, hands: Hands, act, emit):
     hand)."""
     def advance(h, own, puppet):
         rows = _frame_rows(row0, pair0, own, puppet)
-        h = act(G[rows] + c + h @ U)
-        return h, jax.nn.sigmoid(h @ wg + bg), rows
+        h = network.elman_cell(act, G[rows] + c, h, U)
+        return h, network.gesture_output({"w": wg, "b": bg}, h), rows
 
     return network.gesture_loop(advance, jnp.zeros(c.shape, c.dtype), hands, gestures, emit)
 
@@ -67,6 +67,9 @@ def _closed_loop_fwd(G, c, U, wg, bg, gestures, row0, pair0, hands, activation):
 
 
 def _closed_loop_bwd(activation, res, cts):
+    """The backward pass of ``network.elman_cell``'s 15 steps: each step's cotangent
+    through the activation and the context (one matmul), then every weight gradient one
+    operation over all steps."""
     G, U, hs, rows = res
     d_hs = cts[0]
     slope = _act_grad(activation, hs)
@@ -115,9 +118,8 @@ def fast_unroll(params, net, scene, balls, seqs, encoder, hands: Hands, pairs: b
     hs, own = loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
                    pair0, hands)
     hs = jnp.swapaxes(hs, 0, 1)                                            # [B, 15, h4]
-    logits = hs @ params["number"]["w"] + params["number"]["b"]
-    gesture = jax.nn.sigmoid(hs @ g["w"] + g["b"])
-    return Outputs(logits, gesture, own.T)
+    return Outputs(network.number_logits(params["number"], hs),
+                   network.gesture_output(g, hs), own.T)
 
 
 def closed_steps(params: Params, net: NetworkConfig, scene: render.Scene, balls: jax.Array,
@@ -133,7 +135,7 @@ def closed_steps(params: Params, net: NetworkConfig, scene: render.Scene, balls:
     act = by_activation(net.hidden4_activation, lambda a: ACTIVATION_FNS[a])
 
     def emit(h, own, rows, seen):
-        said = jnp.argmax(h @ nw["w"] + nw["b"], axis=-1).astype(jnp.int32)
+        said = jnp.argmax(network.number_logits(nw, h), axis=-1).astype(jnp.int32)
         return (said, seen, own) + ((h,) if hidden4 else ())
 
     out = scan_loop(G, c, params["hidden4"]["u"], g["w"], g["b"], scene.gestures, row0,
