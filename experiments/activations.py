@@ -12,9 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -44,10 +42,7 @@ def compare(names, seeds) -> dict:
             "paper", **{**UNCALIBRATED, "network": net}))
         t = time.time()
         params = data.init_params(cfg, data.seed_keys(seeds))
-        with tempfile.TemporaryDirectory() as tmp:
-            _, m = training.run_stages(cfg, cfg.pretraining, 0, list(seeds), params,
-                                       digest="evidence", ckpt_path=Path(tmp) / "ckpt.npz",
-                                       progress=True)
+        _, m = training.train(cfg, seeds, params, stages=cfg.pretraining, progress=True)
         res = {"wall_s": None}
         for stage in cfg.pretraining:
             acc = m[stage.name]["accuracy"]

@@ -25,9 +25,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -77,10 +75,8 @@ def compare(n_seeds: int, iterations: int, conv_bias_init: float = 0.0) -> dict:
         stages.append(dataclasses.replace(main, iterations=iterations - STEP * len(ramp)))
         cfg = dataclasses.replace(cfg, main=main)
         t = time.time()
-        with tempfile.TemporaryDirectory() as tmp:
-            _, m = training.run_stages(cfg, tuple(stages), len(cfg.pretraining), seeds, params,
-                                       ckpt_path=Path(tmp) / "ckpt.npz", digest="evidence",
-                                       progress=False)
+        _, m = training.train(cfg, seeds, params, stages=tuple(stages),
+                              stage_offset=len(cfg.pretraining))
         # every stage's evaluations after its first point (the previous stage's last)
         accs, its, offset = [], [], 0
         for k, st in enumerate(stages):

@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -35,9 +33,7 @@ def measure(iterations: int, seed: int) -> dict:
     stage = dataclasses.replace(cfg.pretraining[0], iterations=iterations)
     cfg = dataclasses.replace(cfg, pretraining=(stage,))
     p0 = data.init_params(cfg, data.seed_keys([seed]))
-    with tempfile.TemporaryDirectory() as tmp:
-        params, m = training.run_stages(cfg, (stage,), 0, [seed], p0, digest="evidence",
-                                        ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+    params, m = training.train(cfg, [seed], p0, stages=(stage,), progress=True)
     m = m[stage.name]
     point = select(m["accuracy"][0], skill="pointing", metric="gesture").mean(-1)
     params = jax.tree.map(lambda a: a[0], params)

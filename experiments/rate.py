@@ -13,9 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -38,9 +36,7 @@ def measure(factors, seeds, iterations: int) -> dict:
         cfg = dataclasses.replace(base, pretraining=(stage,))
         t = time.time()
         params = data.init_params(cfg, data.seed_keys(seeds))
-        with tempfile.TemporaryDirectory() as tmp:
-            _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
-                                       ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+        _, m = training.train(cfg, seeds, params, stages=(stage,), progress=True)
         m = m[stage.name]
         point = select(m["accuracy"], skill="pointing", metric="gesture").mean(-1)  # [S, P]
         out[f"x{f:g}"] = {

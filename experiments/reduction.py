@@ -11,9 +11,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -35,9 +33,7 @@ def compare(iterations: int, seed: int) -> dict:
         cfg = dataclasses.replace(cfg, pretraining=(stage,))
         t = time.time()
         params = data.init_params(cfg, data.seed_keys([seed]))
-        with tempfile.TemporaryDirectory() as tmp:
-            _, m = training.run_stages(cfg, (stage,), 0, [seed], params, digest="evidence",
-                                       ckpt_path=Path(tmp) / "ckpt.npz", progress=True)
+        _, m = training.train(cfg, [seed], params, stages=(stage,), progress=True)
         m = m[stage.name]
         acc = m["accuracy"][0]                                     # [point, set, skill, n, metric]
         per_seq = m["loss"][0, :, 1] / (1.0 if reduction == "mean" else 20.0)

@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import tempfile
 import time
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -59,10 +57,7 @@ def run_sgd(cfg, stage, seeds, scene: render.Scene):
     """``stage`` for ``seeds`` with jcount's SGD and ``scene``'s gesture targets: the
     gesture accuracy on the standard test set [seed, point, skill], and the metrics."""
     params = data.init_params(cfg, data.seed_keys(seeds))
-    with tempfile.TemporaryDirectory() as tmp:
-        _, m = training.run_stages(cfg, (stage,), 0, list(seeds), params, digest="evidence",
-                                   ckpt_path=Path(tmp) / "ckpt.npz", progress=True,
-                                   scene=scene)
+    _, m = training.train(cfg, seeds, params, stages=(stage,), progress=True, scene=scene)
     m = m[stage.name]
     return select(m["accuracy"], metric="gesture").mean(-1), m
 

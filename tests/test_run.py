@@ -164,8 +164,13 @@ def test_same_seed_same_metrics_and_cache_reuse(study, monkeypatch, tmp_path):
     p0 = data.init_params(cfg, keys)
     stage = cfg.pretraining[0]
     ck = tmp_path / "ck.npz"
-    _, m1 = training.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
-    _, m2 = training.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d", progress=False)
+    _, m1 = training.run_stages(cfg, (stage,), 0, [0], p0, ckpt_path=ck, digest="d",
+                                progress=False, every_s=0.0)
+    assert ck.exists()
+    ck.unlink()
+    # the in-memory training (no checkpoint, no bar) is the same function of its inputs
+    _, m2 = training.train(cfg, [0], p0, stages=(stage,))
+    assert not list(tmp_path.iterdir())
     for k in m1[stage.name]:
         np.testing.assert_array_equal(m1[stage.name][k], m2[stage.name][k])
     np.testing.assert_array_equal(m1[stage.name]["accuracy"][0],

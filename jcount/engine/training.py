@@ -18,15 +18,15 @@ import numpy as np
 from jcount import JcountError
 from jcount.config import Config, StageConfig
 from jcount.engine.checkpoints import Checkpoint, write_checkpoint
-from jcount.engine.data import seed_keys, test_sets, training_sets
+from jcount.engine.data import init_params, seed_keys, test_sets, training_sets
 from jcount.engine.devices import SEED_BATCH, make_runs, place_runs, take_runs
 from jcount.engine.programs import (RunValues, init_opt_state, make_chunk,
                                     make_evaluate, program, render_tests, run_values)
 from jcount.io import host_array
-from jcount.scene.skills import COUNTING
 from jcount.platform import release_freed_memory
 from jcount.runfolder.metrics import TEST_SETS, empty_metrics, select
 from jcount.scene import render
+from jcount.scene.skills import COUNTING
 
 
 # The programs called so far in this process (``timed``: a first call compiles).
@@ -239,8 +239,27 @@ def _all_runs(live: _Live, ended: list, field: str, n: int, lazy: bool = False):
     return made if lazy else place_runs(jax.tree.map(lambda f: f(), made))
 
 
+def train(cfg: Config, seeds, params=None, *, stages=None, stage_offset: int | None = None,
+          progress: bool = False, **options):
+    """A training as a plain function: ``stages`` (default: every stage of ``cfg``) for
+    ``seeds`` from ``params`` (default: each seed's initial networks), in memory, with no
+    checkpoint and no bar unless asked -> ``(params, metrics)``, metrics per stage name.
+    ``stage_offset``: the first stage's index into ``cfg.stages`` (its test sets' keys;
+    default: where ``stages[0]`` is in ``cfg.stages``, else 0). ``options``: those of
+    ``run_stages`` (``ckpt_path`` and ``digest`` to checkpoint, ``encoder``, ``values``,
+    ``scene``, ``seed_batch``, ``rows``, ...)."""
+    stages = tuple(cfg.stages if stages is None else stages)
+    if stage_offset is None:
+        names = [s.name for s in cfg.stages]
+        stage_offset = names.index(stages[0].name) if stages[0].name in names else 0
+    if params is None:
+        params = init_params(cfg, seed_keys(seeds))
+    return run_stages(cfg, stages, stage_offset, list(seeds), params, progress=progress,
+                      **options)
+
+
 def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
-               ckpt_path: Path, digest: str, resume: Checkpoint | None = None,
+               ckpt_path: Path | None = None, digest: str = "", resume: Checkpoint | None = None,
                progress: bool = True, stop_after: int | None = None, encoder: str = "local",
                seed_batch: int | None = None, values: dict[str, RunValues] | None = None,
                traced: frozenset = frozenset(),
@@ -249,8 +268,9 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
     """Train ``stages`` (indices ``stage_offset``.. into ``cfg.stages``, for the test-set
     keys) for ``seeds`` (one per run) from ``params`` (``rows``: each run's row of it, as
     a length search's runs share their seed's network; None: run i's is row i; a
-    resumed run starts from the checkpoint's); checkpoint after a chunk every
-    ``every_s`` seconds (default ``checkpoint_every_s()``; and at a ``stop_after``).
+    resumed run starts from the checkpoint's); checkpoint to ``ckpt_path`` (under
+    ``digest``; None: never) after a chunk every ``every_s`` seconds (default
+    ``checkpoint_every_s()``; and at a ``stop_after``).
     ``values``: each stage's traced values per run (a sweep group's, its points'
     concatenated, ``traced`` saying which network settings vary); else the config's
     (``programs.run_values``).
@@ -323,7 +343,8 @@ def run_stages(cfg: Config, stages, stage_offset: int, seeds, params, *,
                 _evaluate_point(evaluate, live, scene, m, c + 1, stage,
                                 cfg.eval_every, clock)
                 stopping = stop_after is not None and chunks_run + 1 >= stop_after
-                if stopping or time.perf_counter() - last_write >= every:
+                if ckpt_path is not None and (
+                        stopping or time.perf_counter() - last_write >= every):
                     with timed(clock, "checkpoint"):
                         write_checkpoint(ckpt_path, digest, seeds, Checkpoint(
                             si, c + 1, _all_runs(live, ended, "params", n, lazy=True),
