@@ -1,13 +1,10 @@
 """``jcount bench``'s projection of the whole paper: its counting of the protocol's work,
 by hand, with every chunk timed at one made-up rate (no program runs); and its table
-beside the timed ``jcount paper``; its PyTorch loop's update against jcount's."""
+beside the timed ``jcount paper``; the bounds its PyTorch loop's update is held to."""
 import json
 from pathlib import Path
 
-import pytest
-
-from jcount import bench, studies
-from helpers import SMALL
+from jcount import bench
 
 
 def test_the_paper_projection_counts_the_protocol(monkeypatch):
@@ -40,20 +37,19 @@ def test_the_table_shows_the_timed_paper_beside_the_projection(tmp_path, monkeyp
     assert "projected whole paper" in table and "measured" not in table
 
 
-def test_the_pytorch_loop_makes_jcounts_update():
-    """The bench's PyTorch loop of the calibrated training (teacher-forced frames in one
-    batch, one torch Adam per loss) from jcount's parameters on the same batch: the same
-    two losses and the same first update of every layer, to float32 rounding (Adam's
-    first step is about eta * sign(g), so a gradient's rounding near 0 moves its entry of
-    the step by up to about eta * |dg| / epsilon: 1e-3 of the layer's largest step bounds
-    that for these sizes). Runs where the bench extra (torch) is installed."""
-    pytest.importorskip("torch")
+def test_the_pytorch_check_names_what_disagrees():
+    """``jcount bench`` refuses to time a PyTorch loop whose first update is not
+    jcount's (``bench_torch.verify``, run by the bench wherever torch is installed): a
+    result within the bounds passes, and a loss, a layer's step or a missing layer
+    outside them is named."""
     from jcount.bench import bench_torch
-    cfg = studies.study_config(2, "quick", network=SMALL)
-    assert (cfg.feedback, cfg.optimizer) == ("teacher", "adam")    # the calibrated loop
-    r = bench_torch.check(cfg, encoder="plain")
-    assert r["number_loss"] < 1e-5 and r["gesture_loss"] < 1e-5
-    assert set(r["step"]) == {"conv.w", "conv.b", "hidden3.w", "hidden3.b", "hidden4.w",
-                              "hidden4.u", "hidden4.b", "number.w", "number.b",
-                              "gesture.w", "gesture.b"}
-    assert max(r["step"].values()) < 1e-3, r["step"]
+    good = {"number_loss": 3e-7, "gesture_loss": 1e-6,
+            "step": dict.fromkeys(bench_torch.LAYERS, 5e-4)}
+    assert bench_torch.disagreements(good) == []
+    bad = dict(good, gesture_loss=2e-5, step=dict(good["step"], **{"hidden4.u": 0.02}))
+    del bad["step"]["conv.b"]
+    wrong = bench_torch.disagreements(bad)
+    assert len(wrong) == 3
+    assert wrong[0].startswith("gesture_loss differs by 2e-05")
+    assert "not [" in wrong[1] and wrong[2].startswith("hidden4.u's step differs by 0.02")
+

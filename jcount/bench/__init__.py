@@ -90,6 +90,7 @@ def _torch_rows(cfg, iterations: int) -> list[dict]:
     from jcount.bench import bench_torch
     if not bench_torch.available():
         return []
+    bench_torch.verify(cfg)
     cores = os.cpu_count() or 1
     gflop = flops_per_iteration(cfg, cfg.main.n_sub_batches * 10, "plain") / 1e9
     rows = []

@@ -302,6 +302,43 @@ def check(cfg, seed: int = 0, encoder: str = "local") -> dict:
             "gesture_loss": rel(sse.item(), ls.gesture), "step": steps}
 
 
+# The layers jcount's update moves, and the bounds within which the torch loop's update
+# must equal it on the small network ``verify`` checks (Adam's first step is about
+# eta * sign(g), so a gradient's rounding near 0 moves its entry of the step by up to
+# about eta * |dg| / epsilon: 1e-3 of the layer's largest step bounds that there).
+LAYERS = {"conv.w", "conv.b", "hidden3.w", "hidden3.b", "hidden4.w", "hidden4.u",
+          "hidden4.b", "number.w", "number.b", "gesture.w", "gesture.b"}
+LOSS_BOUND, STEP_BOUND = 1e-5, 1e-3
+
+
+def disagreements(r: dict) -> list[str]:
+    """What in ``check``'s result ``r`` is outside the bounds (empty: the torch loop
+    makes jcount's update)."""
+    out = [f"{k} differs by {r[k]:.2g} (relative; bound {LOSS_BOUND:g})"
+           for k in ("number_loss", "gesture_loss") if not r[k] < LOSS_BOUND]
+    if set(r["step"]) != LAYERS:
+        out.append(f"the layers stepped are {sorted(r['step'])}, not {sorted(LAYERS)}")
+    out += [f"{k}'s step differs by {v:.2g} of its largest (bound {STEP_BOUND:g})"
+            for k, v in sorted(r["step"].items()) if not v < STEP_BOUND]
+    return out
+
+
+def verify(cfg) -> None:
+    """Refuse to time a torch loop that does not make jcount's update: ``check`` of
+    ``cfg``'s study on a small network (filters 2, Hidden 3 12, Hidden 4 10) through the
+    plain path, within the bounds above. ``jcount bench`` calls it before timing the
+    loop, wherever torch is installed."""
+    import dataclasses
+
+    from jcount import JcountError
+    from jcount.config import NetworkConfig
+    small = dataclasses.replace(cfg, network=NetworkConfig(filters=2, hidden3=12, hidden4=10))
+    wrong = disagreements(check(small, encoder="plain"))
+    if wrong:
+        raise JcountError("the PyTorch loop does not make jcount's update: "
+                          + "; ".join(wrong))
+
+
 def available() -> bool:
     try:
         import torch  # noqa: F401
