@@ -72,6 +72,13 @@ def test_study_writes_its_files_and_summary(study):
     assert loss.shape == (4, 4, 2) and np.isfinite(loss[:, :2]).all()
     assert np.isnan(loss[short, 2:]).all() and np.isfinite(loss[long]).all()
     assert (m["main/skills"][short, 2:] == -1).all()
+    # the memory model counts one run's metrics as the file holds them, every stage's
+    from jcount.engine import memory
+    cfg = tiny()
+    for s in cfg.stages:
+        held = sum(m[f"{s.name}/{k}"].nbytes // m[f"{s.name}/{k}"].shape[0]
+                   for k in ("accuracy", "loss", "skills", "lengths"))
+        assert memory.run_metrics_bytes(cfg, s) == held, s.name
 
 
 def test_a_length_in_the_search_equals_that_length_alone(study, tmp_path):

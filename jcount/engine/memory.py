@@ -6,12 +6,12 @@ import os
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from jcount import JcountError
 from jcount.config import Config
 from jcount.model import network
-from jcount.scene.skills import SKILLS
-from jcount.runfolder.metrics import TEST_SETS
+from jcount.runfolder.metrics import TEST_SETS, empty_metrics
 from jcount.scene import camera
 
 
@@ -30,6 +30,15 @@ def available_bytes() -> int:
 BASE_BYTES = 1 << 30
 
 
+def run_metrics_bytes(cfg: Config, stage) -> int:
+    """One run's metric arrays of ``stage``, as ``metrics.empty_metrics`` makes them
+    (every test set, skill, numerosity and metric; losses and drawn skills per
+    iteration), so the model counts what the metrics file holds."""
+    one = empty_metrics(cfg, stage, 1)            # a run's row of each [run, ...] array
+    return sum(a.itemsize * int(np.prod(a.shape[1:])) for k, a in one.items()
+               if k != "iterations")
+
+
 def estimated_bytes(cfg: Config, n_runs: int) -> int:
     """Peak memory of a program of ``n_runs`` runs of ``cfg``: per run the parameters
     about six times (params, gradients, update, mask, checkpoint copies), its training
@@ -41,8 +50,7 @@ def estimated_bytes(cfg: Config, n_runs: int) -> int:
                   + (net.hidden3 + 2 + net.hidden4 + 1) * net.hidden4
                   + (net.hidden4 + 1) * (network.N_WORDS + network.N_JOINTS))
     train = cfg.train_batches * 10 * (11 + 2) * 4
-    metrics = sum(((s.iterations // cfg.eval_every + 1) * 3 * len(SKILLS) * 10 * 3 * 4
-                   + s.iterations * (2 * 4 + s.n_sub_batches)) for s in cfg.stages)
+    metrics = sum(run_metrics_bytes(cfg, s) for s in cfg.stages)
     tests = len(TEST_SETS) * cfg.test_batches * 10 * camera.HEIGHT * camera.WIDTH * 4
     per_run = 6 * params + train + tests + metrics
     longest = max(s.n_sub_batches for s in cfg.stages) * 10
