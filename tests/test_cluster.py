@@ -18,8 +18,8 @@ from helpers import searching, tiny, write as _write
 pytestmark = pytest.mark.slow
 
 # Two groups (filter counts) of gesture pre-training only, long enough (20 chunks) for a
-# worker to be killed mid-task; its widths are no other test's, so the jit caches that
-# tests/test_sweep.py counts compiles in stay clean.
+# worker to be killed mid-task (tests/test_sweep.py's count of compiles empties the
+# program caches first, so this module's programs, in whichever order, do not touch it).
 SWEEP = """
 base = 2
 scale = "quick"

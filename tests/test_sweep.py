@@ -14,7 +14,7 @@ import pytest
 
 from jcount import JcountError, studies, sweep
 from jcount.config import NetworkConfig
-from jcount.engine import data, learning, training
+from jcount.engine import data, learning, programs, training
 from jcount.model import network, padding
 from jcount.scene import layouts, render
 from jcount.studies import run
@@ -73,6 +73,7 @@ def swept(cache, tmp_path_factory):
     path = _write(tmp, TINY)
     out = tmp / "out"
     counter = _Compiles()
+    programs.clear_caches()          # its count is its own, whichever tests ran before
     logger = logging.getLogger("jax")
     old_level = logger.level
     logger.addHandler(counter)
@@ -109,8 +110,8 @@ def test_grid_and_groups(swept):
 
 @pytest.mark.slow
 def test_one_compile_per_shape(swept):
-    # (the tiny network's sizes are used by no other test, so no program is in the jit
-    # caches before this sweep)
+    # (the fixture empties jcount's program caches first, so no program another test
+    # made is reused without a compile: JAX logs a persistent-cache read as one too)
     _, _, summary, names = swept
     # 2 shapes x 3 stages: each stage's training program compiled once per shape (the
     # resumed group reuses its programs), and one evaluation program per shape

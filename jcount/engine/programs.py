@@ -270,6 +270,14 @@ def _make_evaluate(net, batch: int | None, traced: frozenset, encoder: str = "lo
     return jax.jit(evaluate)
 
 
+def clear_caches() -> None:
+    """Forget the training and evaluation programs made so far (their jitted functions,
+    so the next call of each compiles, or reads it back from JAX's persistent cache):
+    a count of compiles is then this process's own from here on, whatever ran before."""
+    make_chunk.cache_clear()
+    _make_evaluate.cache_clear()
+
+
 @functools.cache
 def render_tests():
     """A jitted program: the ball images [R, n, 10, H, W] of every run's test set, drawn
