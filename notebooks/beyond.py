@@ -10,15 +10,25 @@
 # `results/study3_chosen`), and redraws the figures from the per-seed arrays.
 
 # %%
+import io
 from pathlib import Path
 
-from IPython.display import Markdown, display
+from IPython.display import Image, Markdown, display
 
 import jcount
 from jcount.beyond import beyond_figures, beyond_report
 from jcount.findings.plotting import pyplot
 
 jcount.configure()  # the XLA flags and CPU devices jcount is measured with
+
+
+def show(fig):
+    """The figure as a PNG in the notebook (jcount draws on matplotlib's Agg backend)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+    display(Image(buf.getvalue()))
+    plt.close(fig)
+
 
 found = {}
 for name in ("study2", "study3_chosen"):
@@ -40,8 +50,7 @@ for name, (r, st) in found.items():
     fig, ax = plt.subplots(figsize=(6.5, 4))
     beyond_figures.puppet_figure(r, ax)
     ax.set_title(f"{name}: counting with a puppet that errs")
-    display(fig)
-    plt.close(fig)
+    show(fig)
     shift = st["statistics"]["puppet"]
     display(Markdown("\n".join(
         f"- {e}: final answer n {100 * shift[e]['final']['mean']:.1f} %, on the puppet's "
@@ -56,8 +65,7 @@ for name, (r, st) in found.items():
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     beyond_figures.anatomy_figure(r, axes)
     fig.suptitle(name)
-    display(fig)
-    plt.close(fig)
+    show(fig)
 
 # %% [markdown]
 # ## Hidden 4 over a count
@@ -69,8 +77,7 @@ for name, (r, st) in found.items():
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     beyond_figures.hidden4_figure(r, axes)
     fig.suptitle(name)
-    display(fig)
-    plt.close(fig)
+    show(fig)
     h4 = st["statistics"]["hidden4"]
     display(Markdown("\n".join(f"- {s}: rho {d['mean']:.3f} ± {d['ci']:.3f}"
                                for s, d in h4["rho"].items())))

@@ -34,11 +34,13 @@ cfg = dataclasses.replace(cfg, pretraining=tuple(map(short, cfg.pretraining)),
 print(cfg.main)
 
 # %%
+# (a cell tagged "varies" prints what a JAX run on this CPU decides: the suite compares
+# its outputs with the committed ones by kind, not by text, tests/test_notebooks.py)
 summary = run.run_study(cfg, seeds=[0, 1], out=work / "tiny", progress=False)
 print(json.dumps({k: summary[k] for k in ("count_point", "count_nopoint", "puppet")}))
 print("ANOVA:", summary["statistics"]["anova"])
 
 # %%
-path = report.write_report(work / "tiny")
+path = report.write_report(work / "tiny", studies.description)
 print(path.read_text()[:1500])
 assert (work / "tiny" / "figures" / "children.png").exists()

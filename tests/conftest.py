@@ -29,14 +29,6 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 os.environ["JCOUNT_CHECKPOINT_EVERY_S"] = "0"
 
 
-def pytest_collection_modifyitems(items):
-    """The notebooks (each runs a study or reads the committed ones) are in the slow
-    tier."""
-    for item in items:
-        if item.path.suffix == ".ipynb":
-            item.add_marker(pytest.mark.slow)
-
-
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
     """A fresh ``$JCOUNT_CACHE`` (pre-trained networks, checkpoints) for the module."""
