@@ -35,7 +35,7 @@ from jcount.engine import cache, checkpoints
 from jcount.engine.cache import cache_dir, digest_of
 from jcount.runfolder.metrics import merge_parts, merge_runs
 from jcount.studies import run
-from jcount.studies.run import length_programs, program_stage, search_in_programs
+from jcount.studies.run import phase_programs, search_in_programs
 from jcount.sweep.runner import run_group
 
 INSTALL = "pip install -e '.[ray]'"
@@ -314,29 +314,29 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
             if name in ("fine", "chosen"):        # lengths the search chose as it went
                 bar.total += len(seeds) * sum(lengths)
                 bar.refresh()
-            groups = (length_programs(list(lengths), stage.search.per_program) if search
-                      else [()])
             results, jobs, where = {}, {}, {}
-            for i, group in enumerate(groups):
-                sub = program_stage(stage, group, curves) if search else stage
+            by_shard = []                  # each shard's programs, in its own cache folder
+            for shard in shards:
+                folder = _shard_folder(out, cfg, shard)
+                folder.mkdir(parents=True, exist_ok=True)
+                by_shard.append(phase_programs(stage, folder, name, lengths, curves, search))
+            programs = by_shard[0]
+            for i in range(len(programs)):
                 for j, shard in enumerate(shards):
-                    folder = _shard_folder(out, cfg, shard)
-                    folder.mkdir(parents=True, exist_ok=True)
-                    part = folder / f"part-{name}{i}.npz"
-                    if resume and part.exists():
-                        results[(i, j)] = io.load_npz(part, "kept main-training metrics",
+                    p = by_shard[j][i]
+                    if resume and p.part.exists():
+                        results[(i, j)] = io.load_npz(p.part, "kept main-training metrics",
                                                       "delete it to train again")
-                        bar.update(len(shard) * sum(sub.run_lengths))
+                        bar.update(len(shard) * sum(p.stage.run_lengths))
                         continue
                     key = f"{name} program {i} shard {j}"
                     where[key] = (i, j)
-                    jobs[key] = (cfg, shard, sub, str(part),
-                                 str(folder / f"checkpoint-{name}{i}.npz"),
-                                 digest_of(folder.name, name, group))
+                    jobs[key] = (cfg, shard, p.stage, str(p.part), str(p.checkpoint),
+                                 p.digest)
             run_tasks(ray, cluster, _main_part, jobs,
                       lambda key, m: results.__setitem__(where[key], m), bar, on_poll)
             parts = []
-            for i in range(len(groups)):
+            for i in range(len(programs)):
                 m = results[(i, 0)]
                 for j in range(1, len(shards)):
                     m = merge_runs(m, results[(i, j)])

@@ -16,6 +16,7 @@ import math
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
@@ -217,6 +218,27 @@ def program_stage(stage: StageConfig, lengths, curves: str | None = None) -> Sta
     return dataclasses.replace(stage, search=search, iterations=lengths[-1])
 
 
+class Program(NamedTuple):
+    """One program of a main-training phase, as the local driver and Ray both run it:
+    its main stage and the files it keeps in its run's cache folder."""
+    stage: StageConfig         # the main stage (``program_stage``; the stage itself: no search)
+    part: Path                 # its metrics, kept when it ends (``part-PHASE<i>.npz``)
+    checkpoint: Path           # its checkpoint while it runs (``checkpoint-PHASE<i>.npz``)
+    digest: str                # the checkpoint's digest: the folder's, the phase, the lengths
+
+
+def phase_programs(stage: StageConfig, folder: Path, phase: str, lengths,
+                   curves: str | None = None, search: bool = True) -> list[Program]:
+    """The programs of a phase of ``stage``'s main training in the run's cache
+    ``folder`` (named by the run's digest): with ``search``, ``lengths`` in programs of
+    ``search.per_program`` (``length_programs``); without, the stage as one program."""
+    groups = length_programs(list(lengths), stage.search.per_program) if search else [()]
+    return [Program(program_stage(stage, group, curves) if search else stage,
+                    folder / f"part-{phase}{i}.npz", folder / f"checkpoint-{phase}{i}.npz",
+                    digest_of(folder.name, phase, group))
+            for i, group in enumerate(groups)]
+
+
 def search_run(cfg: Config, seeds, main: dict[str, np.ndarray]) -> analysis.Run:
     """A search's main-stage metrics so far as a ``Run`` (for its choices)."""
     return analysis.Run(Path("."), cfg, list(seeds), {cfg.main.name: main}, {})
@@ -233,28 +255,24 @@ def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, pha
     most the program it was in; a resume skips the kept ones. ``done[0]``: chunks run so
     far in this call (``stop_after`` counts over all programs). ``curves``: the
     programs' ``search.curves`` (``program_stage``)."""
-    stage = cfg.main
-    folder = ckpt_path.parent
+    assert ckpt_path.parent.name == digest       # the run's cache folder is its digest's
     count = lambda n: done.__setitem__(0, done[0] + 1)
     parts = []
-    for i, group in enumerate(length_programs(list(lengths), stage.search.per_program)):
-        part = folder / f"part-{phase}{i}.npz"
-        if resume and part.exists():
-            parts.append(load_npz(part, "kept length-search metrics",
+    for p in phase_programs(cfg.main, ckpt_path.parent, phase, lengths, curves):
+        if resume and p.part.exists():
+            parts.append(load_npz(p.part, "kept length-search metrics",
                                   "delete the run's cache folder to search again"))
             continue
-        sub = program_stage(stage, group, curves)
-        sub_digest = digest_of(digest, phase, group)
-        sub_ckpt = folder / f"checkpoint-{phase}{i}.npz"
-        ckpt = (read_checkpoint(sub_ckpt, sub_digest, study_runs(sub, seeds), cfg, (sub,))
-                if resume and sub_ckpt.exists() else None)
+        ckpt = (read_checkpoint(p.checkpoint, p.digest, study_runs(p.stage, seeds), cfg,
+                                (p.stage,))
+                if resume and p.checkpoint.exists() else None)
         left = None if stop_after is None else stop_after - done[0]
         if left is not None and left <= 0:
             raise RunInterrupted(f"stopped after {done[0]} chunks")
-        m = train_main(cfg, sub, seeds, params, sub_ckpt, sub_digest, ckpt,
+        m = train_main(cfg, p.stage, seeds, params, p.checkpoint, p.digest, ckpt,
                        progress=progress, stop_after=left, on_chunk=count, clock=clock)
-        save_npz(part, m)
-        sub_ckpt.unlink(missing_ok=True)
+        save_npz(p.part, m)
+        p.checkpoint.unlink(missing_ok=True)
         parts.append(m)
     return merge_parts(parts)
 
