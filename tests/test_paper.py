@@ -130,12 +130,17 @@ def test_pretraining_and_kept_rows_by_hand():
     (row,) = paper.pretraining_rows(summary)
     assert row[4] == "do-nothing yes, pointing no, recitation yes"
     assert "pointing 94.0 %" in row[3] and "gesture pretraining: 50.0 %" in row[3]
-    v = lambda end, low: {"start": 1.0, "end": end, "lowest": low, "lowest_at": 50}
-    kept = {"do_nothing number": v(1.0, 0.96), "do_nothing gesture": v(1.0, 1.0),
-            "pointing gesture": v(0.9, 0.2), "recitation number": v(1.0, 0.5)}
+    v = lambda end, low, later: {"start": 1.0, "end": end, "lowest": low, "lowest_at": 50,
+                                 "lowest_from": 200, "lowest_later": later,
+                                 "lowest_later_at": 400}
+    kept = {"do_nothing number": v(1.0, 0.96, 0.97), "do_nothing gesture": v(1.0, 1.0, 1.0),
+            "pointing gesture": v(0.9, 0.2, 0.6), "recitation number": v(1.0, 0.5, 0.96)}
     st = {"chosen_length": 4, "by_length": {"4": {"kept_skills": kept}}}
     (row,) = paper.kept_rows({2: st})
-    assert row[4] == "at the end: no (pointing); throughout: no (pointing, recitation)"
+    assert row[4] == ("at the end: no (pointing); from 200 on: no (pointing); "
+                      "throughout: no (pointing, recitation)")
+    assert "pointing 90.0 % at the end, lowest 20.0 % at 50, from 200 on 60.0 %" \
+        in row[3]
 
 
 def test_readme_findings_table_is_generated_from_results():

@@ -348,21 +348,31 @@ def statistics_at(run: Run, length: int) -> dict:
 # is about: do-nothing's words and gesture, pointing's gesture, recitation's words.
 KEPT = (("do_nothing", "number"), ("do_nothing", "gesture"), ("pointing", "gesture"),
         ("recitation", "number"))
+# the iteration from which the skills are read again ("lowest_from"): the stage's start
+# has had its first 200 iterations to recover (issue "Pointing survives every stage's
+# start": >= 0.90 from 200 on)
+KEPT_FROM = 200
 
 
 def kept_skills(run: Run, length: int) -> dict:
     """Per skill 1-3 and metric (per sequence, and per step where recorded): the mean
-    over seeds at the main training's start and end and at its lowest evaluation point."""
+    over seeds at the main training's start and end, at its lowest evaluation point,
+    and at its lowest from iteration ``KEPT_FROM`` on."""
     out = {}
     for skill, metric in KEPT:
         for m in (metric, f"{metric}_step") if run.has_per_step else (metric,):
             its, acc = run.curve(length, metric=m)
             mean = np.nanmean(acc[:, :, SKILLS.index(skill)], axis=0)         # [points]
             low = int(np.nanargmin(mean))
+            late = np.flatnonzero(np.asarray(its) >= KEPT_FROM)
+            late_low = int(late[np.nanargmin(mean[late])]) if len(late) else low
             out[f"{skill} {m}"] = {"start": round(float(mean[0]), 4),
                                    "end": round(float(mean[-1]), 4),
                                    "lowest": round(float(mean[low]), 4),
-                                   "lowest_at": int(its[low])}
+                                   "lowest_at": int(its[low]),
+                                   "lowest_from": KEPT_FROM,
+                                   "lowest_later": round(float(mean[late_low]), 4),
+                                   "lowest_later_at": int(its[late_low])}
     return out
 
 

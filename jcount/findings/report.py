@@ -171,8 +171,10 @@ def _section(run: Run, study: int, at: dict, paper: dict) -> list[str]:
     if curves:
         lines += ["", "### Skills 1-3 through the main training (paper: close to 100 %)", ""]
         rows = [[name, _pct(v["start"]), _pct(v["end"]), f"{_pct(v['lowest'])} at "
-                 f"{v['lowest_at']}"] for name, v in at["kept_skills"].items()]
-        lines += markdown_table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)"], rows)
+                 f"{v['lowest_at']}", f"{_pct(v['lowest_later'])} at {v['lowest_later_at']}"]
+                for name, v in at["kept_skills"].items()]
+        lines += markdown_table(["skill, metric", "at 0", f"at {L}", "lowest (iteration)",
+                                 f"lowest from {analysis.KEPT_FROM}"], rows)
     else:
         lines += ["", f"(L = {L} was evaluated at its end only: the search keeps the chosen "
                       f"length's curves alone, `search.curves = \"chosen\"`.)"]

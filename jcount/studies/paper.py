@@ -159,15 +159,18 @@ def kept_rows(stats: dict) -> list[list[str]]:
     rows = []
     for n, st in stats.items():
         kept = st["by_length"][str(st["chosen_length"])]["kept_skills"]
-        parts, end_short, low_short = [], [], []
+        parts, end_short, later_short, low_short = [], [], [], []
         for key, word in KEPT_WORDS.items():
             v = kept[key]
             parts.append(f"{word} {_pct(v['end'])} at the end, lowest {_pct(v['lowest'])} "
-                         f"at {v['lowest_at']}")
+                         f"at {v['lowest_at']}, from {v['lowest_from']} on "
+                         f"{_pct(v['lowest_later'])}")
             end_short += [word] if v["end"] < ALMOST_PERFECT else []
+            later_short += [word] if v["lowest_later"] < ALMOST_PERFECT else []
             low_short += [word] if v["lowest"] < ALMOST_PERFECT else []
         no = lambda short: f"no ({', '.join(short)})" if short else "yes"
-        holds = f"at the end: {no(end_short)}; throughout: {no(low_short)}"
+        holds = (f"at the end: {no(end_short)}; from {v['lowest_from']} on: "
+                 f"{no(later_short)}; throughout: {no(low_short)}")
         rows.append([f"Study {n}", "skills 1-3 close to 100 % through the main training",
                      "", "; ".join(parts), holds])
     return rows
