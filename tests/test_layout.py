@@ -88,6 +88,29 @@ def test_no_two_folders_import_each_other():
     assert not both, "\n".join(both)
 
 
+def test_the_docs_map_names_every_module():
+    """docs/architecture.md's map names each module in its folder's row (a package's
+    ``__init__.py`` by its folder), so the map is the tree."""
+    doc = (PACKAGE.parent / "docs" / "architecture.md").read_text()
+    rows = [r.split("|")[2] for r in doc[doc.index("## The map"):doc.index("## The run")]
+            .splitlines() if r.startswith("| ") and r.count("|") >= 4]
+    missing = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = path.relative_to(PACKAGE)
+        folder = rel.parent.as_posix()
+        if folder == ".":
+            named = any(f"`{rel.name}`" in r for r in rows)
+        elif rel.name == "__init__.py":
+            named = any(f"`{folder}/" in r or f"{folder.split('/')[-1]}/" in r for r in rows)
+        else:
+            top = folder.split("/")[0]
+            named = any(f"`{folder}/{rel.name}`" in r or (
+                f"`{top}/" in r and f"`{rel.name}`" in r) for r in rows)
+        if not named:
+            missing.append(rel.as_posix())
+    assert not missing, f"docs/architecture.md's map names none of {missing}"
+
+
 def test_no_private_name_is_used_across_packages():
     """``from jcount.x import _name`` and ``x._name`` on an imported jcount module, from
     another package."""

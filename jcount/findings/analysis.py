@@ -348,10 +348,7 @@ def statistics_at(run: Run, length: int) -> dict:
 # is about: do-nothing's words and gesture, pointing's gesture, recitation's words.
 KEPT = (("do_nothing", "number"), ("do_nothing", "gesture"), ("pointing", "gesture"),
         ("recitation", "number"))
-# the iteration from which the skills are read again ("lowest_from"): the stage's start
-# has had its first 200 iterations to recover (issue "Pointing survives every stage's
-# start": >= 0.90 from 200 on)
-KEPT_FROM = 200
+KEPT_FROM = 200       # the skills read again from here on, the stage's start behind them
 
 
 def kept_skills(run: Run, length: int) -> dict:
