@@ -13,7 +13,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from jcount.findings import analysis
+from jcount.io import read_json
 from jcount.runfolder.metrics import select
 
 from _common import write_result
@@ -38,6 +41,23 @@ def pretraining(run) -> dict:
                            "recitation_lowest_seed": float(recite.min()),
                            "do_nothing": float(idle.mean()),
                            "do_nothing_lowest_seed": float(idle.min())}
+    return out
+
+
+def pretraining_of_summary(summary: dict) -> dict:
+    """The same from a pre-training's own folder (``jcount pretrain``: no main stage),
+    its summary's per-seed accuracies."""
+    out = {}
+    for name in ("gesture_pretraining", "recitation_pretraining"):
+        g, n = summary[name]["gesture_by_seed"], summary[name]["number_by_seed"]
+        point, recite, idle = (np.asarray(x) for x in (g["pointing"], n["recitation"],
+                                                       n["do_nothing"]))
+        out[name] = {"pointing": float(point.mean()), "pointing_lowest_seed":
+                     float(point.min()), "seeds_below_0_90": int((point < 0.9).sum()),
+                     "recitation": float(recite.mean()),
+                     "recitation_lowest_seed": float(recite.min()),
+                     "do_nothing": float(idle.mean()), "do_nothing_lowest_seed":
+                     float(idle.min())}
     return out
 
 
@@ -95,10 +115,13 @@ def table(result: dict) -> list[str]:
 def run_main(folders, out: Path) -> None:
     result = {}
     for folder in folders:
-        run = analysis.load_run(folder)
-        pre = pretraining(run)
-        main = main_training(run) if run.config.main is not None else None
-        seeds = f"{min(run.seeds)}-{max(run.seeds)}"
+        summary = read_json(Path(folder) / "summary.json", "summary")
+        if "study" not in summary:                          # a pre-training's folder
+            pre, main, seeds = pretraining_of_summary(summary), None, summary["seed_list"]
+        else:
+            run = analysis.load_run(folder)
+            pre, main, seeds = pretraining(run), main_training(run), run.seeds
+        seeds = f"{min(seeds)}-{max(seeds)}"
         result[Path(folder).name] = {"seeds": seeds, "pretraining": pre, "main": main,
                                      "holds": holds(pre, main)}
     write_result(out.with_suffix(".json"), result)
