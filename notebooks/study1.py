@@ -44,9 +44,9 @@ if have:
 
 # %% [markdown]
 # ## Watch it count
-# One right and one wrong count per condition, seed 0 (`jcount show`). The frames need
-# the run's final networks in the cache, which a study keeps since issue 20; this run
-# is older, so the cell says what to run to make them.
+# One right and one wrong count per condition, seed 0 (`jcount show`), from the run's
+# kept final network (`results/study1/networks/seed-0.npz`), so a fresh clone shows them
+# too.
 
 # %%
 if have:

@@ -49,7 +49,8 @@ if have:
 # One right and one wrong count per condition, seed 0, of Study 3 at its chosen length
 # (`results/study3_chosen`: a length search keeps no networks, so its L is run on its
 # own; `jcount show`). The frames need that run's final networks in the cache: a fresh
-# clone has none, and the cell says what to run.
+# clone has none, and the cell says what to run (tagged "varies": its words name this
+# machine's cache folder).
 
 # %%
 from pathlib import Path

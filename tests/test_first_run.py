@@ -349,6 +349,10 @@ def test_report_refuses_metrics_of_another_config_without_a_summary(tmp_path, ca
     shutil.copytree(ROOT / "results" / "study2", run_dir)
     (run_dir / "summary.json").unlink()
     cfg, seeds = files.read_run_config(run_dir / "config.toml")
+    z = dict(np.load(run_dir / "metrics.npz"))
+    if case != "digest":          # a metrics file from before the digest: its shapes tell
+        z.pop("config_digest", None)
+        np.savez(run_dir / "metrics.npz", **z)
     if case == "study1 config":
         other = dataclasses.replace(cfg, main=studies.study_config(1, "paper").main)
         want = "trains 6 sub-batches in main, config.toml 4"
@@ -357,7 +361,6 @@ def test_report_refuses_metrics_of_another_config_without_a_summary(tmp_path, ca
         want = "41 evaluations of main, config.toml's 200 iterations every 50 make 5"
     else:
         other = cfg
-        z = dict(np.load(run_dir / "metrics.npz"))
         z["config_digest"] = np.array("0123456789abcdef")
         np.savez(run_dir / "metrics.npz", **z)
         want = "metrics.npz is of config 0123456789abcdef"

@@ -8,7 +8,9 @@ Regenerate the committed outputs (after the results they read change):
     python tests/test_notebooks.py              # every notebook, in place
     python tests/test_notebooks.py study2       # one
 """
+import os
 import sys
+import tempfile
 from pathlib import Path
 
 import jupytext
@@ -24,10 +26,21 @@ VARIES = "varies"
 
 
 def execute(ipynb: Path):
-    """The notebook executed from the notebooks' folder, as a reader runs it."""
+    """The notebook executed from the notebooks' folder, as a reader of a fresh clone
+    runs it: with an empty network cache (``$JCOUNT_CACHE``), so what it shows comes from
+    the committed files alone."""
     nb = nbformat.read(ipynb, as_version=4)
-    nbclient.NotebookClient(nb, timeout=1200, kernel_name="python3",
-                            resources={"metadata": {"path": str(NOTEBOOKS)}}).execute()
+    old = os.environ.get("JCOUNT_CACHE")
+    with tempfile.TemporaryDirectory() as cache:
+        os.environ["JCOUNT_CACHE"] = cache          # the kernel inherits it
+        try:
+            nbclient.NotebookClient(nb, timeout=1200, kernel_name="python3", resources={
+                "metadata": {"path": str(NOTEBOOKS)}}).execute()
+        finally:
+            if old is None:
+                os.environ.pop("JCOUNT_CACHE")
+            else:
+                os.environ["JCOUNT_CACHE"] = old
     return nb
 
 

@@ -242,14 +242,19 @@ def right_and_wrong(run_dir, skill: str, seed: int | None = None):
 def show_counts(run_dir, seed: int = 0,
                 skills=("count_point", "count_nopoint", "puppet")) -> None:
     """For the notebooks: display one right and one wrong count of each of ``skills``
-    (``right_and_wrong``)."""
-    from IPython.display import display
+    (``right_and_wrong``), as PNGs (jcount draws on matplotlib's Agg backend, whose
+    figures a notebook shows only as text)."""
+    import io
+
+    from IPython.display import Image, display
 
     from jcount.findings.plotting import pyplot
     for skill in skills:
         for fig in right_and_wrong(run_dir, skill, seed=seed):
             if fig is not None:
-                display(fig)
+                buf = io.BytesIO()
+                fig.savefig(buf, format="png", dpi=100, bbox_inches="tight")
+                display(Image(buf.getvalue()))
                 pyplot().close(fig)
 
 
