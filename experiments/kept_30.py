@@ -26,6 +26,16 @@ PRE_MEAN, PRE_SEED, PRE_WORDS = 0.97, 0.90, 0.99
 MAIN_LOWEST, MAIN_LATER, MAIN_END, MAIN_WORDS = 0.50, 0.90, 0.95, 0.90
 
 
+def _readings(point, recite, idle) -> dict:
+    """One pre-training's readings from its per-seed accuracies."""
+    point, recite, idle = (np.asarray(x) for x in (point, recite, idle))
+    return {"pointing": float(point.mean()), "pointing_lowest_seed": float(point.min()),
+            "seeds_below_0_90": int((point < 0.9).sum()),
+            "recitation": float(recite.mean()),
+            "recitation_lowest_seed": float(recite.min()),
+            "do_nothing": float(idle.mean()), "do_nothing_lowest_seed": float(idle.min())}
+
+
 def pretraining(run) -> dict:
     """Each pre-training's last evaluation, standard test set, per seed."""
     out = {}
@@ -33,14 +43,8 @@ def pretraining(run) -> dict:
         acc = run.metrics[stage.name]["accuracy"][:, -1]     # [seed, set, skill, n, metric]
         per = lambda skill, metric: select(acc, test_set="all", skill=skill,
                                            metric=metric).mean(-1)
-        point, recite, idle = per("pointing", "gesture"), per("recitation", "number"), \
-            per("do_nothing", "number")
-        out[stage.name] = {"pointing": float(point.mean()), "pointing_lowest_seed":
-                           float(point.min()), "seeds_below_0_90": int((point < 0.9).sum()),
-                           "recitation": float(recite.mean()),
-                           "recitation_lowest_seed": float(recite.min()),
-                           "do_nothing": float(idle.mean()),
-                           "do_nothing_lowest_seed": float(idle.min())}
+        out[stage.name] = _readings(per("pointing", "gesture"), per("recitation", "number"),
+                                    per("do_nothing", "number"))
     return out
 
 
@@ -50,14 +54,7 @@ def pretraining_of_summary(summary: dict) -> dict:
     out = {}
     for name in ("gesture_pretraining", "recitation_pretraining"):
         g, n = summary[name]["gesture_by_seed"], summary[name]["number_by_seed"]
-        point, recite, idle = (np.asarray(x) for x in (g["pointing"], n["recitation"],
-                                                       n["do_nothing"]))
-        out[name] = {"pointing": float(point.mean()), "pointing_lowest_seed":
-                     float(point.min()), "seeds_below_0_90": int((point < 0.9).sum()),
-                     "recitation": float(recite.mean()),
-                     "recitation_lowest_seed": float(recite.min()),
-                     "do_nothing": float(idle.mean()), "do_nothing_lowest_seed":
-                     float(idle.min())}
+        out[name] = _readings(g["pointing"], n["recitation"], n["do_nothing"])
     return out
 
 
