@@ -24,6 +24,12 @@ os.environ.update(JAX_COMPILATION_CACHE_DIR=_PROGRAMS,
 jax.config.update("jax_compilation_cache_dir", _PROGRAMS)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+# The network cache of a test that names none (``$JCOUNT_CACHE``) is the session's own
+# too, never the user's: the suite runs as two processes (pyproject's ``-n 2``), and two
+# processes pre-training the same seeds into one cache would meet at its lock.
+_NETWORKS = tempfile.mkdtemp(prefix="jcount-test-cache-")
+atexit.register(shutil.rmtree, _NETWORKS, ignore_errors=True)
+os.environ["JCOUNT_CACHE"] = _NETWORKS
 # Checkpoint after every chunk, as the kills of the resume tests expect (a run's default
 # is every 5 minutes: training.CHECKPOINT_EVERY_S); Ray workers started here inherit it.
 os.environ["JCOUNT_CHECKPOINT_EVERY_S"] = "0"
