@@ -25,8 +25,8 @@ jax.config.update("jax_compilation_cache_dir", _PROGRAMS)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 # The network cache of a test that names none (``$JCOUNT_CACHE``) is the session's own
-# too, never the user's: the suite runs as two processes (pyproject's ``-n 2``), and two
-# processes pre-training the same seeds into one cache would meet at its lock.
+# too, never the user's: what a test trains is not left in ``~/.cache/jcount``, and two
+# test sessions side by side never meet at a pre-training's lock.
 _NETWORKS = tempfile.mkdtemp(prefix="jcount-test-cache-")
 atexit.register(shutil.rmtree, _NETWORKS, ignore_errors=True)
 os.environ["JCOUNT_CACHE"] = _NETWORKS
