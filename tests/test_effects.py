@@ -160,3 +160,22 @@ def test_bad_rules_and_values_are_named():
     with pytest.raises(JcountError, match="same seeds"):
         v = _values(0.9, 0.5, 0.7)
         effects.joint_test(RULES["order"], [v, _values(0.9, 0.5, 0.7, n=5)])
+
+
+def test_the_specification_curve_sorts_and_draws(tmp_path):
+    from jcount.findings import curve
+    knobs = [{"optimizer": "adam", "trigger_value": 10.0},
+             {"optimizer": "adam", "trigger_value": 1.0},
+             {"optimizer": "sgd", "trigger_value": 10.0}]
+    values = [_values(0.9, 0.5, 0.7, seed=0), _values(0.9, 0.5, 0.9, seed=1),
+              _values(0.95, 0.5, 0.6, seed=2)]
+    verdicts = {f: [effects.judge(RULES[f], v) for v in values]
+                for f in ("order", "puppet_as_pointing")}
+    order = curve.order_of(verdicts["order"])
+    assert [verdicts["order"][i]["effect"] for i in order] == sorted(
+        v["effect"] for v in verdicts["order"])
+    assert order[0] == 1                   # the puppet level with pointing: no order
+    assert curve.knob_rows(knobs) == [("optimizer", "'adam'"), ("optimizer", "'sgd'"),
+                                      ("trigger_value", "10.0"), ("trigger_value", "1.0")]
+    path = curve.draw(verdicts, knobs, tmp_path / "figures" / "curve.png", default=0)
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
