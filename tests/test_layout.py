@@ -23,6 +23,7 @@ LAYERS = [
     ("studies", ("jcount.studies.run", "jcount.studies.paper")),
     ("beyond", ("jcount.beyond",)),
     ("sweeps", ("jcount.sweep",)),
+    ("multiverse", ("jcount.multiverse",)),
     ("cluster", ("jcount.cluster",)),
     ("bench", ("jcount.bench",)),
     ("cli", ("jcount.cli",)),

@@ -105,7 +105,7 @@ class Sweep(NamedTuple):
 
 
 def _fail(where: str, message: str):
-    raise JcountError(f"sweep {where}: {message}")
+    raise JcountError(f"{where}: {message}")
 
 
 def _flatten(d: dict, prefix: str = "") -> dict:
@@ -216,7 +216,7 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
     lengths, before its points are built (``memory_limit``: bytes, default what is
     available)."""
     path = Path(path)
-    where = str(path)
+    where = f"sweep {path}"
     data = read_toml(path, "sweep file")
     unknown = sorted(set(data) - _SWEEP_KEYS)
     if unknown:
@@ -254,13 +254,7 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
                      f"{source!r}")
 
     # Overrides and axes address the same fields; overrides first.
-    d = base.to_dict()
-    overrides = _flatten(data.get("overrides", {}))
-    for name, value in overrides.items():
-        kind, stage, field = _field_of(f"{where} [overrides]", name, base)
-        _check_type(f"{where} [overrides]", name, value, _value_of(base, kind, stage, field))
-        _apply(d, kind, stage, field, value)
-    base = _build(f"{where} [overrides]", d)
+    base = override(base, data.get("overrides", {}), f"{where} [overrides]")
 
     names = [s.name for s in base.stages]
     run_to = data.get("stages", names[-1])
@@ -303,11 +297,23 @@ def load_sweep(path: str | Path, memory_limit: int | None = None) -> Sweep:
                  n_stages, score, axes, points, configs, groups, source)
 
 
+def override(cfg: Config, overrides: dict, where: str) -> Config:
+    """``cfg`` with dotted fields set (``network.trigger_value``, ``main.iterations``,
+    nested tables too), each checked against the field's type; an unknown field or a
+    value of another type is an error naming ``where``."""
+    d = cfg.to_dict()
+    for name, value in _flatten(overrides).items():
+        kind, stage, field = _field_of(where, name, cfg)
+        _check_type(where, name, value, _value_of(cfg, kind, stage, field))
+        _apply(d, kind, stage, field, value)
+    return _build(where, d)
+
+
 def _build(where: str, d: dict) -> Config:
     try:
         return config_mod.from_dict(d)
     except JcountError as e:
-        raise JcountError(f"sweep {where}: {e}") from None
+        raise JcountError(f"{where}: {e}") from None
 
 
 # ---------------------------------------------------------------------------------------
