@@ -13,39 +13,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
 
 from jcount.findings import analysis
 from jcount.io import read_json
-from jcount.runfolder.metrics import select
+from jcount.multiverse.gate import pretraining_readings as pretraining
+from jcount.multiverse.gate import readings as _readings
 
 from _common import write_result
 
 # the issue's targets
 PRE_MEAN, PRE_SEED, PRE_WORDS = 0.97, 0.90, 0.99
 MAIN_LOWEST, MAIN_LATER, MAIN_END, MAIN_WORDS = 0.50, 0.90, 0.95, 0.90
-
-
-def _readings(point, recite, idle) -> dict:
-    """One pre-training's readings from its per-seed accuracies."""
-    point, recite, idle = (np.asarray(x) for x in (point, recite, idle))
-    return {"pointing": float(point.mean()), "pointing_lowest_seed": float(point.min()),
-            "seeds_below_0_90": int((point < 0.9).sum()),
-            "recitation": float(recite.mean()),
-            "recitation_lowest_seed": float(recite.min()),
-            "do_nothing": float(idle.mean()), "do_nothing_lowest_seed": float(idle.min())}
-
-
-def pretraining(run) -> dict:
-    """Each pre-training's last evaluation, standard test set, per seed."""
-    out = {}
-    for stage in run.config.pretraining:
-        acc = run.metrics[stage.name]["accuracy"][:, -1]     # [seed, set, skill, n, metric]
-        per = lambda skill, metric: select(acc, test_set="all", skill=skill,
-                                           metric=metric).mean(-1)
-        out[stage.name] = _readings(per("pointing", "gesture"), per("recitation", "number"),
-                                    per("do_nothing", "number"))
-    return out
 
 
 def pretraining_of_summary(summary: dict) -> dict:

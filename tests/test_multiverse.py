@@ -73,3 +73,41 @@ def test_a_bad_file_is_refused_naming_its_problem(tmp_path, text, rules, named):
     with pytest.raises(JcountError, match="multiverse") as e:
         load_multiverse(_write(tmp_path, text, rules))
     assert named in str(e.value)
+
+
+def test_the_gate_reads_the_preconditions_alone():
+    """On the committed Study 1 and 2 (today's defaults, seeds 0-29): their pre-training's
+    readings, and "kept" from the raw metrics by explicit index: the sets' first (all),
+    each skill's per-sequence metric, the evaluations at 50..500."""
+    import numpy as np
+
+    from jcount.findings import analysis
+    from jcount.multiverse import gate
+    from jcount.multiverse.spec import Gate
+    runs = {n: analysis.load_run(ROOT / f"results/study{n}") for n in (1, 2)}
+    kept = {}
+    for n, run in runs.items():
+        with np.load(ROOT / f"results/study{n}/metrics.npz") as z:
+            acc, skills, metrics = z["main/accuracy"], list(z["skills"]), list(z["metrics"])
+            its = z["main/iterations"]
+        at = acc[:, (its > 0) & (its <= 500)][:, :, 0]      # [seed, eval, skill, n, metric]
+        low = np.min([at[:, :, skills.index(s), :, metrics.index(m)].mean(-1)
+                      for s, m in (("pointing", "gesture"), ("recitation", "number"),
+                                   ("do_nothing", "number"))], axis=0)
+        kept[n] = gate.kept(run)
+        assert kept[n] == pytest.approx(low.mean(), abs=1e-6)
+    pre = gate.pretraining_readings(runs[1])
+    assert list(pre) == ["gesture_pretraining", "recitation_pretraining"]
+    verdict = gate.judge_gate(Gate(), pre, kept)
+    ok = {c["what"]: c["ok"] for c in verdict["checks"]}
+    assert len(ok) == 7 and verdict["admissible"] == all(ok.values())
+    strict = gate.judge_gate(Gate(kept=0.99), pre, kept)
+    assert not strict["admissible"]
+    assert [c["ok"] for c in strict["checks"]][:-1] == [c["ok"] for c in verdict["checks"]][:-1]
+
+
+def test_readings_by_hand():
+    from jcount.multiverse.gate import readings
+    r = readings([1.0, 0.8, 0.95], [1, 1, 0.5], [1, 1, 1])
+    assert r["pointing"] == pytest.approx(0.9166667) and r["pointing_lowest_seed"] == 0.8
+    assert r["seeds_below_0_90"] == 1 and r["recitation"] == pytest.approx(2.5 / 3)
