@@ -158,6 +158,18 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     print(f"wrote {args.out}/points.csv, points.json, best.toml, summary.json, figures/")
 
 
+def _cmd_multiverse(args: argparse.Namespace) -> None:
+    from jcount import io
+    from jcount.multiverse import runner
+    from jcount.multiverse.spec import load_multiverse
+    mv = load_multiverse(args.file)               # every universe checked before a run
+    io.writable_dir(args.out, "--out")
+    result = runner.run_multiverse(mv, args.file, args.out, progress=not args.quiet)
+    admissible = sum(u["admissible"] for u in result["universes"])
+    print(f"{len(result['universes'])} universes, {admissible} admissible; wrote "
+          f"{args.out}/multiverse.json, report.md, figures/")
+
+
 def _cluster(args: argparse.Namespace):
     """``--ray [ADDRESS]``: a ``cluster.Cluster`` (checked for Ray before anything runs)."""
     if args.ray is None:
@@ -314,6 +326,15 @@ def make_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     ray_options(sw)
     sw.set_defaults(run=_cmd_sweep)
+
+    mv = sub.add_parser("multiverse", help="which findings survive the paper's unstated "
+                                           "choices: universes of calibration knobs, each "
+                                           "gated on the preconditions (sweeps/multiverse.toml)")
+    mv.add_argument("file", help="a multiverse .toml file (see sweeps/multiverse.toml)")
+    mv.add_argument("--out", required=True, help="output folder (e.g. results/multiverse); "
+                                                 "run again, it continues where it stopped")
+    mv.add_argument("--quiet", action="store_true", help="no progress bar")
+    mv.set_defaults(run=_cmd_multiverse)
 
     bench = sub.add_parser("bench", help="measure training and evaluation throughput")
     bench.add_argument("--json", action="store_true", help="print JSON, not a table")

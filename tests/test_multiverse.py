@@ -111,3 +111,67 @@ def test_readings_by_hand():
     r = readings([1.0, 0.8, 0.95], [1, 1, 0.5], [1, 1, 1])
     assert r["pointing"] == pytest.approx(0.9166667) and r["pointing_lowest_seed"] == 0.8
     assert r["seeds_below_0_90"] == 1 and r["recitation"] == pytest.approx(2.5 / 3)
+
+
+@pytest.mark.slow
+def test_a_tiny_multiverse(cache, tmp_path, monkeypatch):
+    """Two universes of the tiny network and two seeds: the second gated out (its gate's
+    verdict forced: the tiny networks meet no precondition, the gate's own reading is
+    the test above). The admissible one's studies are those studies run alone, bit for
+    bit; the other is listed with its gate, has no Study 3 and judges no finding; a
+    second run keeps every folder and writes the same result."""
+    import dataclasses
+    import sys
+
+    import numpy as np
+
+    from jcount.multiverse import runner
+    from jcount.multiverse.spec import Gate, Multiverse, Universe
+    from jcount.studies import paper, run as run_mod
+    sys.path.insert(0, str(Path(__file__).parent))
+    from helpers import tiny
+
+    def universe(name, **knobs):        # Study 3 at one length: the runner's, not the search's
+        # (a traced knob: the two universes share every program)
+        configs = {n: dataclasses.replace(tiny(study=n, lengths=()), **knobs)
+                   for n in (1, 2, 3)}
+        pre = dataclasses.replace(configs[1], main=None)
+        return Universe(name, knobs, pre, configs, not knobs)
+    mv = Multiverse("tiny", "two tiny universes", "quick", [0, 1],
+                    [universe("a"), universe("b", rate_scale=1.5)], Gate(0, 0, 0, 0),
+                    RULES)
+    path = tmp_path / "tiny.toml"
+    path.write_text("# the test's universes are built in the test\n")
+    real = runner.gate_mod.judge_gate
+    calls = []
+
+    def second_fails(*args):
+        v = real(*args)
+        calls.append(v)
+        return dict(v, admissible=len(calls) % 2 == 1)
+    monkeypatch.setattr(runner.gate_mod, "judge_gate", second_fails)
+    out = tmp_path / "out"
+    result = runner.run_multiverse(mv, path, out, progress=False)
+    names = paper.folder_names("quick")
+    a, b = (runner.universe_dir(out, n) for n in ("a", "b"))
+    assert [u["admissible"] for u in result["universes"]] == [True, False]
+    assert (a / names[3] / "summary.json").exists() and not (b / names[3]).exists()
+    assert (a / "report.md").exists()
+    for row in result["findings"]:
+        assert row["holds_in"][1] == 1 and [v["universe"] for v in row["verdicts"]] == ["a"]
+    alone = tmp_path / "alone"
+    run_mod.run_study(mv.universes[0].configs[1], [0, 1], alone, progress=False)
+    with np.load(alone / "metrics.npz") as x, np.load(a / names[1] / "metrics.npz") as y:
+        assert x.files == y.files
+        for k in x.files:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+    text = (out / "report.md").read_text()
+    assert "| b | `rate_scale` = 1.5 |" in text and "**no**" in text
+    assert (out / "figures" / "curve-study3.png").exists()
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("metrics.npz")}
+    again = runner.run_multiverse(mv, path, out, progress=False)
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("metrics.npz")} == before
+    assert again["findings"] == result["findings"]
+    path.write_text("# another file\n")
+    with pytest.raises(JcountError, match="another multiverse file"):
+        runner.run_multiverse(mv, path, out, progress=False)

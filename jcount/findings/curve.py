@@ -73,7 +73,7 @@ def draw(verdicts: dict[str, list[dict]], knobs: list[dict], path: str | Path,
         dots.set_yticks(range(len(rows)))
         dots.set_yticklabels([f"{k} = {v}" for k, v in rows] if c == 0 else [],
                              fontsize=7)
-        dots.set_ylim(len(rows) - 0.5, -0.5)
+        dots.set_ylim(max(len(rows), 1) - 0.5, -0.5)
         dots.set_xticks(x)
         dots.set_xticklabels([])
         dots.set_xlabel("universes, by effect", fontsize=8)

@@ -70,11 +70,14 @@ def _pretraining_done(folder: Path, cfg: Config, seeds) -> bool:
 
 
 def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = True,
-              configs: dict | None = None, pretraining: Config | None = None) -> Path:
+              configs: dict | None = None, pretraining: Config | None = None,
+              only=STUDIES) -> Path:
     """The pre-training and Studies 1-3 of ``seeds`` under ``out``, each skipped when
     complete and resumed when in progress; then ``out/report.md`` and ``out/paper.json``
     (each stage's wall time). ``configs`` ({1: cfg, 2: ..., 3: ...}) and ``pretraining``:
-    in place of the packaged studies at ``scale`` (tests). Returns the index."""
+    in place of the packaged studies at ``scale`` (tests, a multiverse's universes);
+    ``only``: the studies to run now (the index is written once all three are complete).
+    Returns the index (``out`` while a study is missing)."""
     seeds = [int(s) for s in seeds]
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -99,7 +102,7 @@ def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = 
         run.write_pretraining(out / names["pretraining"], pre_cfg, seeds, metrics)
         timing["pretraining"] = round(time.time() - t0, 1)
         _write_timing(out, timing)
-    for n in STUDIES:
+    for n in only:
         if states[n] == "done":
             continue
         if progress:
@@ -111,6 +114,8 @@ def run_paper(seeds, out: str | Path, scale: str = "paper", *, progress: bool = 
         timing[f"study{n}"] = round(time.time() - t, 1) + (
             timing.get(f"study{n}", 0.0) if states[n] == "resume" else 0.0)
         _write_timing(out, timing)
+    if any(not (out / names[n] / "summary.json").exists() for n in STUDIES):
+        return out
     return write_index(out, scale, seeds, configs, pre_cfg)
 
 
