@@ -89,8 +89,8 @@ def judge_findings(mv: Multiverse, out: Path, universes: list[dict]) -> list[dic
     for u in admissible:
         for n in (1, 2, 3):
             run = analysis.load_run(out / u["folder"] / names[n])
-            length = analysis.study_statistics(run)["chosen_length"]
-            values[(u["name"], n)] = effects.seed_values(run, length)
+            # the study's own length (Study 3's chosen one), as its summary records it
+            values[(u["name"], n)] = effects.seed_values(run, run.summary["length"])
     rows = []
     for finding, studies_of in FINDINGS.items():
         rule = mv.rules[finding]
