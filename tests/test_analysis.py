@@ -114,6 +114,60 @@ def test_refine_lengths_bracket_the_target():
     assert analysis.refine_lengths({250: 0.75, 500: 0.9, 750: 0.6}, 50) == []
 
 
+def _grid_choice(curve: dict[int, float], coarse: list[int], refine: int) -> int:
+    """What the grid strategy chooses on ``curve`` (length -> mean): every coarse
+    length, the fine ones ``refine_lengths`` picks, the closest of all (``choose_length``)."""
+    tried = {L: curve[L] for L in coarse}
+    tried.update({L: curve[L] for L in analysis.refine_lengths(tried, refine)})
+    return min(tried, key=lambda L: (abs(tried[L] - reference.CHILDREN_MEAN), L))
+
+
+def _bisect(curve, coarse, refine):
+    order = []
+    means = analysis.bisect_search(coarse, refine, lambda L: order.append(L) or curve[L])
+    assert list(means) == order and means == {L: curve[L] for L in order}
+    return order, min(means, key=lambda L: (abs(means[L] - reference.CHILDREN_MEAN), L))
+
+
+def test_bisection_measures_the_longest_then_halves_the_bracket():
+    coarse = [250, 500, 750, 1000, 1250, 1500, 1750, 2000]
+    # results/study3's means (seeds 0-29): 2000 is above 70 %; 1000 (index 3) below,
+    # 1500 (5) above, 1250 (4) below: the bracket 1250-1500; its fine lengths 1250,
+    # 1300, ..., 1500 halved: 1350 above, 1300 above; 1250 is the closest, as the grid's
+    curve = {250: .1909, 500: .4534, 750: .5863, 1000: .6741, 1250: .693, 1300: .7142,
+             1350: .7096, 1400: .7396, 1450: .7359, 1500: .7369, 1750: .7388, 2000: .7511}
+    assert _bisect(curve, coarse, 50) == ([2000, 1000, 1500, 1250, 1350, 1300], 1250)
+    assert _grid_choice(curve, coarse, 50) == 1250
+    assert _bisect(curve, coarse, 0) == ([2000, 1000, 1500, 1250], 1250)
+    # a fine step that does not divide the bracket: its ends are still the bracket's
+    assert _bisect(curve, coarse, 100)[0] == [2000, 1000, 1500, 1250, 1350]
+    # every length below the target: the longest alone; every one above: down to the shortest
+    assert _bisect({250: .1, 500: .2}, [250, 500], 50) == ([500], 500)
+    assert _bisect({250: .8, 500: .9}, [250, 500], 50) == ([500, 250], 250)
+    # three crossings: it finds the first (above at 500, it never looks past 500) and
+    # chooses 450 (0.72), where the grid's closest is 1000 (0.69)
+    twice = {250: .5, 500: .75, 750: .62, 1000: .69, 1250: .8}
+    twice.update({300: .55, 350: .6, 400: .66, 450: .72})
+    twice.update({1050: .74, 1100: .76, 1150: .78, 1200: .79})
+    assert _bisect(twice, [250, 500, 750, 1000, 1250], 50) == (
+        [1250, 500, 250, 350, 400, 450], 450)
+    assert _grid_choice(twice, [250, 500, 750, 1000, 1250], 50) == 1000
+
+
+def test_bisection_chooses_the_grid_length_on_a_curve_that_crosses_once():
+    """On any rising curve (coarse and fine lengths alike), the bisection's choice is the
+    grid strategy's, with fewer lengths trained."""
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        n, gap, step = rng.integers(2, 10), int(rng.choice([100, 250])), 50
+        coarse = [gap * (i + 1) for i in range(n)]
+        lengths = range(step, coarse[-1] + 1, step)
+        curve = dict(zip(lengths, np.sort(rng.uniform(0.2, 1.0, len(lengths))).tolist()))
+        order, chosen = _bisect(curve, coarse, step)
+        assert chosen == _grid_choice(curve, coarse, step), (coarse, curve)
+        assert len(order) <= 2 + math.ceil(math.log2(n)) + math.ceil(math.log2(gap // step))
+
+
 def test_report_on_a_folder_without_a_run(tmp_path):
     from jcount.findings import report
     with pytest.raises(JcountError, match="holds no run: config.toml is missing"):

@@ -171,6 +171,9 @@ def test_length_search_is_validated():
     with pytest.raises(JcountError, match=r"search.curves: must be one of \['all', "
                                           r"'chosen'\], got 'some'"):
         searching(cfg, curves="some")
+    with pytest.raises(JcountError, match=r"search.strategy: must be one of \['grid', "
+                                          r"'bisect'\], got 'binary'"):
+        searching(cfg, strategy="binary")
 
 
 def test_length_search_digests_as_the_stage_fields_it_was():

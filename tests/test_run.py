@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jcount import JcountError, studies
+from jcount import JcountError, reference, studies
 from jcount.engine import checkpoints, data, programs, training
 from jcount.engine import cache as cache_mod
 from jcount.studies import run
@@ -372,6 +372,40 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     for key in ("main/accuracy", "main/skills"):
         np.testing.assert_array_equal(split[key], m[key][order], err_msg=key)
     np.testing.assert_allclose(split["main/loss"], m["main/loss"][order], rtol=1e-6)
+
+
+def test_bisection_search_trains_its_lengths_one_program_each(study, tmp_path, monkeypatch):
+    """``search.strategy = "bisect"`` over coarse L = 2, 6, fine every 2: the longest,
+    the shortest, then the fine 4 (its means made to rise through the target), each
+    length a program of its own; its runs of L = 2 and 4 are the plain search's; a kill
+    after two programs keeps them and resumes to the same metrics."""
+    from jcount.findings import analysis
+    real = analysis.bisect_search
+    said = {2: 0.5, 4: 0.72, 6: 0.9}         # what the search reads: 70 % between 2 and 6
+
+    def rising(lengths, refine, measure, target=reference.CHILDREN_MEAN):
+        return real(lengths, refine, lambda L: measure(L) * 0 + said[L], target)
+    monkeypatch.setattr(analysis, "bisect_search", rising)
+    cfg = searching(tiny(lengths=(2, 6), main=6), refine=2, strategy="bisect")
+    with pytest.raises(training.RunInterrupted):     # L = 6 is 3 chunks, then L = 2
+        run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=4)
+    ckpt, _ = run._run_dir_checkpoint(tmp_path, cfg, [0, 1])
+    assert [f.name for f in run._search_files(ckpt)[1:]] == ["checkpoint-L2-0.npz",
+                                                             "part-L6-0.npz"]
+    summary = run.run_study(cfg, [0, 1], tmp_path, resume=True, progress=False)
+    m, plain = _metrics(tmp_path), _metrics(study[0])
+    assert m["main/lengths"].tolist() == [6, 6, 2, 2, 4, 4]
+    for L in (2, 4):
+        a = np.flatnonzero(m["main/lengths"] == L)
+        b = np.flatnonzero(plain["main/lengths"] == L)
+        np.testing.assert_array_equal(m["main/accuracy"][a, :3], plain["main/accuracy"][b])
+        np.testing.assert_array_equal(m["main/skills"][a, :4], plain["main/skills"][b])
+    assert summary["statistics"]["search"] == {"coarse": [2, 6], "refine": 2, "fine": [4],
+                                               "strategy": "bisect", "grid": [2, 6]}
+    from jcount.findings import report
+    loaded = analysis.load_run(tmp_path)
+    text = report.report_text(loaded, analysis.study_statistics(loaded), [])
+    assert "by bisection (`search.strategy = \"bisect\"`) of the coarse grid [2, 6]" in text
 
 
 def test_search_keeping_the_chosen_curves_equals_the_plain_search(study, tmp_path):

@@ -121,6 +121,13 @@ class LengthSearch:
     # runs (they train the same, bit for bit). Nothing the paper's analysis reads of a
     # length other than the chosen one is lost but its curves.
     curves: str = knob("all", before="all")
+    # How the lengths are chosen for training: "grid", every coarse length, then (with
+    # ``refine``) every fine one of the bracket; or "bisect" (``analysis.bisect_search``):
+    # the longest, then bisection of the coarse grid for the two adjacent lengths whose
+    # means bracket the children's 70 %, then of the fine lengths between them. Bisection
+    # trains about log2 of the lengths, and chooses the grid's length wherever the mean
+    # accuracy over the grid's lengths (coarse and fine) crosses 70 % once.
+    strategy: str = knob("grid", before="grid")
 
 
 @dataclass(frozen=True)
@@ -305,7 +312,8 @@ def _defaults(cls) -> dict:
 # A length search's fields as the digests name them: they were the stage's own before
 # they moved into its ``search`` table, and the digests still see them there.
 SEARCH_FIELDS = {"lengths": "lengths", "refine": "refine",
-                 "per_program": "lengths_per_program", "curves": "search_curves"}
+                 "per_program": "lengths_per_program", "curves": "search_curves",
+                 "strategy": "search_strategy"}
 # Each part's fields at their value from before they existed (a length search's as
 # the stage's own, named as the digests name them).
 BEFORE = {"config": _befores(Config), "network": _befores(NetworkConfig),

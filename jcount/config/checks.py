@@ -16,6 +16,7 @@ FEEDBACKS = ("closed", "teacher", "mix")
 OPTIMIZERS = ("sgd", "adam")
 SCALES = ("quick", "paper")
 SEARCH_CURVES = ("all", "chosen")
+SEARCH_STRATEGIES = ("grid", "bisect")
 
 
 def fail(where: str, message: str):
@@ -146,6 +147,9 @@ def _check_search(where: str, stage, eval_every: int) -> None:
     if search.curves not in SEARCH_CURVES:
         fail(f"{where}.curves", f"must be one of {list(SEARCH_CURVES)}, got "
                                  f"{search.curves!r}")
+    if search.strategy not in SEARCH_STRATEGIES:
+        fail(f"{where}.strategy", f"must be one of {list(SEARCH_STRATEGIES)}, got "
+                                   f"{search.strategy!r}")
 
 
 def validate(cfg) -> None:

@@ -66,7 +66,8 @@ def check_study_memory(cfg: Config, seeds, limit: int | None = None) -> None:
     stage = cfg.main
     per_seed = 1
     if stage is not None and stage.search:
-        per_seed = stage.search.per_program or len(stage.search.lengths)
+        per_seed = (1 if stage.search.strategy == "bisect"
+                    else stage.search.per_program or len(stage.search.lengths))
     need = estimated_bytes(cfg, len(seeds) * per_seed)
     if need > limit:
         runs = f" x {per_seed} lengths" if per_seed > 1 else ""

@@ -297,7 +297,13 @@ def report_text(run: Run, st: dict, figs: list[str], description: str = "") -> s
                  "trained again, alone, from the same pre-trained networks, with its curves "
                  "(`search.curves = \"chosen\"`: it trains the same, bit for bit)."
                  if cfg.main.search and cfg.main.search.curves == "chosen" else "")
-        lines += ["", f"The search: coarse {search['coarse']}; {fine}. The chosen L is the "
+        coarse = (f"by bisection (`search.strategy = \"bisect\"`) of the coarse grid "
+                  f"{search['grid']}, the longest first: trained {search['coarse']}"
+                  if search.get("strategy") == "bisect" else f"coarse {search['coarse']}")
+        if search.get("strategy") == "bisect" and search["fine"]:
+            fine = (f"then by bisection of the lengths every {search['refine']} between the "
+                    f"two that bracket it: trained {search['fine']}")
+        lines += ["", f"The search: {coarse}; {fine}. The chosen L is the "
                       f"one of all these closest to the children's "
                       f"{_pct(reference.CHILDREN_MEAN)}.{again}"]
     lines += [""] + _section(run, study, at, paper)

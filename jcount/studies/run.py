@@ -207,7 +207,8 @@ def search_in_programs(stage: StageConfig) -> bool:
     """Whether ``stage`` is a length search run program by program (``_length_search``):
     split, refined or with its chosen length trained again; else one program."""
     search = stage.search
-    return bool(search and (search.refine or search.per_program or search.curves != "all"))
+    return bool(search and (search.refine or search.per_program or search.curves != "all"
+                            or search.strategy != "grid"))
 
 
 def program_stage(stage: StageConfig, lengths, curves: str | None = None) -> StageConfig:
@@ -306,8 +307,11 @@ def length_search(cfg: Config, seeds, train, *, progress: bool = True) -> dict:
     Returns the metrics of every run (``merge_parts``; the chosen length's runs
     replaced: ``replace_runs``)."""
     search = cfg.main.search
-    main = train("coarse", search.lengths)
-    if search.refine:
+    if search.strategy == "bisect":
+        main = _bisect(cfg, seeds, train, progress)
+    else:
+        main = train("coarse", search.lengths)
+    if search.refine and search.strategy == "grid":
         searched = search_run(cfg, seeds, main)
         fine = analysis.refine_lengths({L: analysis.mean_counting(searched, L)
                                         for L in searched.lengths}, search.refine)
@@ -324,6 +328,23 @@ def length_search(cfg: Config, seeds, train, *, progress: bool = True) -> dict:
                   file=sys.stderr)
         main = replace_runs(main, train("chosen", [L], "all"), L)
     return main
+
+
+def _bisect(cfg: Config, seeds, train, progress: bool) -> dict:
+    """A search's lengths by bisection (``analysis.bisect_search``), each length its
+    own phase ``L<length>-`` (one program of every seed; a resume skips the kept ones):
+    the metrics of every run it trained (``merge_parts``)."""
+    search, parts = cfg.main.search, []
+
+    def measure(L: int) -> float:
+        parts.append(train(f"L{L}-", [L]))
+        return analysis.mean_counting(search_run(cfg, seeds, parts[-1]), L)
+
+    means = analysis.bisect_search(search.lengths, search.refine, measure)
+    if progress:
+        print("length search by bisection: " + ", ".join(
+            f"{L} {100 * m:.1f} %" for L, m in means.items()), file=sys.stderr)
+    return merge_parts(parts)
 
 
 def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
