@@ -296,7 +296,9 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
     missing = [s for s in seeds if not cache.seed_file(cfg, s).exists()]
     pre_its = sum(s.iterations for s in cfg.pretraining)
     search = search_in_programs(stage)
-    coarse = stage.run_lengths if search else (stage.iterations,)
+    # a bisection's lengths are chosen as it goes: none known before its first
+    coarse = (() if stage.search and stage.search.strategy == "bisect"
+              else stage.run_lengths if search else (stage.iterations,))
     total = pre_its * len(missing) + len(seeds) * (sum(coarse) if search else
                                                   sum(stage.run_lengths))
     bar = tqdm(total=total, desc=f"study {cfg.study} on Ray ({len(shards)} shards)",
@@ -311,7 +313,7 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
         def phase(name: str, lengths, curves: str | None = None) -> dict:
             """Every program of ``lengths`` (the main stage itself when no search) for
             every shard; the programs' metrics merged as the one process merges them."""
-            if name in ("fine", "chosen"):        # lengths the search chose as it went
+            if name not in ("main", "coarse"):    # lengths the search chose as it went
                 bar.total += len(seeds) * sum(lengths)
                 bar.refresh()
             results, jobs, where = {}, {}, {}
