@@ -38,13 +38,13 @@ JCOUNT = str(Path(jcount.__file__).parent)
 import jax, numpy as np
 from jcount import studies
 from jcount.engine import data, training
-from jcount.studies import run
+from jcount.studies import run, search
 
 study, lengths, out = int(sys.argv[1]), tuple(map(int, sys.argv[2].split(","))), sys.argv[3]
 cfg = dataclasses.replace(studies.study_config(study, "paper"), eval_every=2)
 seeds = list(range(30))
 if cfg.main.search:
-    stage = run.program_stage(cfg.main, lengths)
+    stage = search.program_stage(cfg.main, lengths)
 else:
     stage = dataclasses.replace(cfg.main, iterations=lengths[-1])
 runs = run.study_runs(stage, seeds)

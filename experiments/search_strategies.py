@@ -21,7 +21,7 @@ import subprocess
 from pathlib import Path
 
 from jcount import reference
-from jcount.findings import analysis
+from jcount.findings import lengths
 
 from _common import write_result
 
@@ -57,10 +57,10 @@ def _crosses_once(means: dict[int, float], lengths: list[int]) -> bool:
 
 def replay(means: dict[int, float], refine: int = 50) -> dict:
     grid = {L: means[L] for L in COARSE}
-    fine = analysis.refine_lengths(grid, refine)
+    fine = lengths.refine_lengths(grid, refine)
     grid.update({L: means[L] for L in fine})
     order = []
-    bisect = analysis.bisect_search(COARSE, refine, lambda L: order.append(L) or means[L])
+    bisect = lengths.bisect_search(COARSE, refine, lambda L: order.append(L) or means[L])
     grid_L, bisect_L = _closest(grid), _closest(bisect)
     cost = lambda lengths, L: sum(lengths) + L
     return {"grid": {"trained": sorted(grid), "run_iterations": cost(grid, grid_L),

@@ -7,7 +7,7 @@ import pytest
 from scipy import stats
 
 from jcount import JcountError, reference, studies
-from jcount.findings import analysis
+from jcount.findings import analysis, lengths
 from jcount.scene.skills import SKILLS
 
 # Three groups with means 2, 5, 8 and unit within-group variance: SSB = 54 (df 2),
@@ -101,30 +101,30 @@ def test_length_choice_and_set_sizes():
 def test_refine_lengths_bracket_the_target():
     coarse = {250: 0.30, 500: 0.55, 750: 0.66, 1000: 0.78, 1250: 0.85}
     # 750 is the closest (0.04 off); 70 % lies between it and 1000, not 500
-    assert analysis.refine_lengths(coarse, 50) == [800, 850, 900, 950]
-    assert analysis.refine_lengths(coarse, 100, target=0.6) == [600, 700]
+    assert lengths.refine_lengths(coarse, 50) == [800, 850, 900, 950]
+    assert lengths.refine_lengths(coarse, 100, target=0.6) == [600, 700]
     # a closest length bracketed on both sides: toward the nearer neighbour
-    assert analysis.refine_lengths({250: 0.5, 500: 0.71, 750: 0.68}, 50) == [550, 600, 650, 700]
+    assert lengths.refine_lengths({250: 0.5, 500: 0.71, 750: 0.68}, 50) == [550, 600, 650, 700]
     # exactly at the target: both neighbours bracket; the nearer one
-    assert analysis.refine_lengths({250: 0.25, 500: 0.5, 750: 0.625}, 125, target=0.5) == [625]
+    assert lengths.refine_lengths({250: 0.25, 500: 0.5, 750: 0.625}, 125, target=0.5) == [625]
     # not bracketed: every length above (or below) the target
-    assert analysis.refine_lengths({250: 0.8, 500: 0.9}, 50) == []
-    assert analysis.refine_lengths({250: 0.1, 500: 0.2}, 50) == []
+    assert lengths.refine_lengths({250: 0.8, 500: 0.9}, 50) == []
+    assert lengths.refine_lengths({250: 0.1, 500: 0.2}, 50) == []
     # a closest length whose bracketing neighbour is not adjacent is not refined
-    assert analysis.refine_lengths({250: 0.75, 500: 0.9, 750: 0.6}, 50) == []
+    assert lengths.refine_lengths({250: 0.75, 500: 0.9, 750: 0.6}, 50) == []
 
 
 def _grid_choice(curve: dict[int, float], coarse: list[int], refine: int) -> int:
     """What the grid strategy chooses on ``curve`` (length -> mean): every coarse
     length, the fine ones ``refine_lengths`` picks, the closest of all (``choose_length``)."""
     tried = {L: curve[L] for L in coarse}
-    tried.update({L: curve[L] for L in analysis.refine_lengths(tried, refine)})
+    tried.update({L: curve[L] for L in lengths.refine_lengths(tried, refine)})
     return min(tried, key=lambda L: (abs(tried[L] - reference.CHILDREN_MEAN), L))
 
 
 def _bisect(curve, coarse, refine):
     order = []
-    means = analysis.bisect_search(coarse, refine, lambda L: order.append(L) or curve[L])
+    means = lengths.bisect_search(coarse, refine, lambda L: order.append(L) or curve[L])
     assert list(means) == order and means == {L: curve[L] for L in order}
     return order, min(means, key=lambda L: (abs(means[L] - reference.CHILDREN_MEAN), L))
 

@@ -20,7 +20,7 @@ LAYERS = [
     ("run folder", ("jcount.runfolder",)),
     ("engine", ("jcount.engine",)),
     ("findings", ("jcount.findings",)),
-    ("studies", ("jcount.studies.run", "jcount.studies.paper")),
+    ("studies", ("jcount.studies.run", "jcount.studies.search", "jcount.studies.paper")),
     ("beyond", ("jcount.beyond",)),
     ("sweeps", ("jcount.sweep",)),
     ("multiverse", ("jcount.multiverse",)),

@@ -13,7 +13,7 @@ import pytest
 from jcount import JcountError, reference, studies
 from jcount.engine import checkpoints, data, programs, training
 from jcount.engine import cache as cache_mod
-from jcount.studies import run
+from jcount.studies import run, search
 
 from helpers import searching, tiny
 
@@ -333,13 +333,13 @@ def test_refined_search_equals_the_plain_search(study, tmp_path, monkeypatch):
     4 (the same pre-trained networks, training and test sets); a kill in the fine phase
     keeps the coarse metrics and resumes to the same result; one length per program
     gives the same runs again."""
-    from jcount.findings import analysis
+    from jcount.findings import lengths
     picked = []
 
     def pick(means, step):
         picked.append((sorted(means), step))
         return [4]
-    monkeypatch.setattr(analysis, "refine_lengths", pick)
+    monkeypatch.setattr(lengths, "refine_lengths", pick)
     cfg = tiny(lengths=(2, 6), main=6)
     cfg = searching(cfg, refine=2)
     with pytest.raises(training.RunInterrupted):     # the coarse phase is 3 chunks, then 1 fine
@@ -379,13 +379,13 @@ def test_bisection_search_trains_its_lengths_one_program_each(study, tmp_path, m
     the shortest, then the fine 4 (its means made to rise through the target), each
     length a program of its own; its runs of L = 2 and 4 are the plain search's; a kill
     after two programs keeps them and resumes to the same metrics."""
-    from jcount.findings import analysis
-    real = analysis.bisect_search
+    from jcount.findings import analysis, lengths
+    real = lengths.bisect_search
     said = {2: 0.5, 4: 0.72, 6: 0.9}         # what the search reads: 70 % between 2 and 6
 
     def rising(lengths, refine, measure, target=reference.CHILDREN_MEAN):
         return real(lengths, refine, lambda L: measure(L) * 0 + said[L], target)
-    monkeypatch.setattr(analysis, "bisect_search", rising)
+    monkeypatch.setattr(lengths, "bisect_search", rising)
     cfg = searching(tiny(lengths=(2, 6), main=6), refine=2, strategy="bisect")
     with pytest.raises(training.RunInterrupted):     # L = 6 is 3 chunks, then L = 2
         run.run_study(cfg, [0, 1], tmp_path, progress=False, stop_after=4)
@@ -466,7 +466,7 @@ def test_runs_that_reach_their_length_leave_the_program(cache, tmp_path):
     seed's network once and each run's row of it (``rows``, as ``train_main`` gives
     them), it trains the same runs to the same bits."""
     cfg = tiny(lengths=(2, 6), main=6)
-    stage = run.program_stage(cfg.main, (2, 6))
+    stage = search.program_stage(cfg.main, (2, 6))
     seeds, runs = [0, 1], run.study_runs(stage, [0, 1])
     assert runs == [0, 0, 1, 1]
     per_seed = data.init_params(cfg, data.seed_keys(seeds))
@@ -482,7 +482,7 @@ def test_runs_that_reach_their_length_leave_the_program(cache, tmp_path):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(m[stage.name]["accuracy"], m_rows[stage.name]["accuracy"])
     for L, rows in ((2, [0, 2]), (6, [1, 3])):
-        alone = run.program_stage(cfg.main, (L,))
+        alone = search.program_stage(cfg.main, (L,))
         p, _ = training.run_stages(cfg, (alone,), offset, seeds,
                                    jax.tree.map(lambda a: a[np.asarray(rows)], p0),
                                    ckpt_path=tmp_path / f"L{L}.npz", **kw)

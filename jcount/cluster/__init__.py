@@ -35,7 +35,7 @@ from jcount.engine import cache, checkpoints
 from jcount.engine.cache import cache_dir, digest_of
 from jcount.runfolder.metrics import merge_parts, merge_runs
 from jcount.studies import run
-from jcount.studies.run import phase_programs, search_in_programs
+from jcount.studies.search import length_search, phase_programs, search_in_programs
 from jcount.sweep.runner import run_group
 
 INSTALL = "pip install -e '.[ray]'"
@@ -282,7 +282,7 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
     """A study's pre-training and main training as Ray tasks over shards of its seeds;
     returns ``(pre-training metrics, main-training metrics)`` as ``run_study``'s one
     process would, and the function that removes the kept shard parts (once the run's
-    metrics are written). Each program of the main training (``run.length_programs``; a length
+    metrics are written). Each program of the main training (``search.length_programs``; a length
     search's fine lengths chosen from all seeds' coarse means) is one task per shard; the
     shards' runs are put back in the one-process order (seed-major within a program)."""
     from tqdm import tqdm
@@ -345,7 +345,7 @@ def study_on_ray(cluster: Cluster, cfg, seeds, out: Path, *, resume: bool,
                 parts.append(m)
             return merge_parts(parts)
 
-        main = (run.length_search(cfg, seeds, phase, progress=progress) if search
+        main = (length_search(cfg, seeds, phase, progress=progress) if search
                 else phase("main", coarse))
     finally:
         bar.close()

@@ -122,7 +122,7 @@ class LengthSearch:
     # length other than the chosen one is lost but its curves.
     curves: str = knob("all", before="all")
     # How the lengths are chosen for training: "grid", every coarse length, then (with
-    # ``refine``) every fine one of the bracket; or "bisect" (``analysis.bisect_search``):
+    # ``refine``) every fine one of the bracket; or "bisect" (``findings.lengths.bisect_search``):
     # the longest, then bisection of the coarse grid for the two adjacent lengths whose
     # means bracket the children's 70 %, then of the fine lengths between them. Bisection
     # trains about log2 of the lengths, and chooses the grid's length wherever the mean

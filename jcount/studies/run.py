@@ -11,18 +11,15 @@ to an uninterrupted one.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
-import sys
 import time
 from pathlib import Path
-from typing import NamedTuple
 
 import jax
 import numpy as np
 
 from jcount import JcountError
-from jcount.config import Config, LengthSearch, StageConfig
+from jcount.config import Config, StageConfig
 from jcount.engine.cache import digest_of, cache_dir, keep_final, pretrain
 from jcount.engine.checkpoints import Checkpoint, read_checkpoint
 from jcount.engine.memory import check_study_memory
@@ -33,7 +30,8 @@ from jcount.io import (InUse, atomic_path, code_commit, exclusive, json_safe, lo
 from jcount.scene.skills import COUNTING, SKILLS
 from jcount.runfolder.files import (RUN_FILES, read_run_config, run_config_toml,
                                     write_metrics, write_summary)
-from jcount.runfolder.metrics import merge_parts, replace_runs, select
+from jcount.runfolder.metrics import merge_parts, select
+from jcount.studies.search import length_search, phase_programs, search_in_programs
 
 
 def study_runs(stage: StageConfig, seeds) -> list[int]:
@@ -197,54 +195,6 @@ def _search_files(ckpt_path: Path) -> list[Path]:
                           sorted(folder.glob("part-*.npz")) if folder.is_dir() else [])
 
 
-def length_programs(lengths, per_program: int) -> list[tuple[int, ...]]:
-    """The lengths in programs of ``per_program`` each (0: all in one), in order."""
-    k = per_program or len(lengths)
-    return [tuple(lengths[i:i + k]) for i in range(0, len(lengths), k)]
-
-
-def search_in_programs(stage: StageConfig) -> bool:
-    """Whether ``stage`` is a length search run program by program (``_length_search``):
-    split, refined or with its chosen length trained again; else one program."""
-    search = stage.search
-    return bool(search and (search.refine or search.per_program or search.curves != "all"
-                            or search.strategy != "grid"))
-
-
-def program_stage(stage: StageConfig, lengths, curves: str | None = None) -> StageConfig:
-    """The main stage of one program of a length search: ``lengths`` (each seed at
-    each), as long as the longest. ``curves``: its ``search.curves`` in place of the
-    search's ("all" for the chosen length's second training)."""
-    search = LengthSearch(tuple(lengths), curves=curves or stage.search.curves)
-    return dataclasses.replace(stage, search=search, iterations=lengths[-1])
-
-
-class Program(NamedTuple):
-    """One program of a main-training phase, as the local driver and Ray both run it:
-    its main stage and the files it keeps in its run's cache folder."""
-    stage: StageConfig         # the main stage (``program_stage``; the stage itself: no search)
-    part: Path                 # its metrics, kept when it ends (``part-PHASE<i>.npz``)
-    checkpoint: Path           # its checkpoint while it runs (``checkpoint-PHASE<i>.npz``)
-    digest: str                # the checkpoint's digest: the folder's, the phase, the lengths
-
-
-def phase_programs(stage: StageConfig, folder: Path, phase: str, lengths,
-                   curves: str | None = None, search: bool = True) -> list[Program]:
-    """The programs of a phase of ``stage``'s main training in the run's cache
-    ``folder`` (named by the run's digest): with ``search``, ``lengths`` in programs of
-    ``search.per_program`` (``length_programs``); without, the stage as one program."""
-    groups = length_programs(list(lengths), stage.search.per_program) if search else [()]
-    return [Program(program_stage(stage, group, curves) if search else stage,
-                    folder / f"part-{phase}{i}.npz", folder / f"checkpoint-{phase}{i}.npz",
-                    digest_of(folder.name, phase, group))
-            for i, group in enumerate(groups)]
-
-
-def search_run(cfg: Config, seeds, main: dict[str, np.ndarray]) -> analysis.Run:
-    """A search's main-stage metrics so far as a ``Run`` (for its choices)."""
-    return analysis.Run(Path("."), cfg, list(seeds), {cfg.main.name: main}, {})
-
-
 def _train_lengths(cfg: Config, seeds, params, ckpt_path: Path, digest: str, phase: str,
                    lengths, *, resume: bool, progress: bool, stop_after: int | None,
                    done: list, clock: dict | None = None,
@@ -282,7 +232,7 @@ def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
                    resume: bool, progress: bool, stop_after: int | None,
                    clock: dict | None = None):
     """A length search (``main.search``) in programs of ``per_program`` lengths, coarse
-    then fine where ``refine`` is set (``analysis.refine_lengths`` picks the fine lengths from the
+    then fine where ``refine`` is set (``lengths.refine_lengths`` picks the fine lengths from the
     coarse means; they train from the same pre-trained networks, on the same training and
     test sets, as they would inside one program), then, with ``curves =
     "chosen"``, the chosen length again with its curves. Returns the main stage's metrics
@@ -296,55 +246,6 @@ def _length_search(cfg: Config, seeds, params, ckpt_path: Path, digest: str, *,
     return length_search(cfg, seeds, lambda phase, lengths, curves=None: _train_lengths(
         cfg, seeds, params, ckpt_path, digest, phase, lengths, curves=curves, **kw),
         progress=progress)
-
-
-def length_search(cfg: Config, seeds, train, *, progress: bool = True) -> dict:
-    """Study 3's length search, whatever trains it (in this process, or Ray tasks,
-    ``jcount.cluster``): ``train(phase, lengths, curves=None)`` trains every seed at each
-    of ``lengths`` and returns their main-stage metrics. The coarse lengths, then, where
-    ``refine`` is set, the fine ones (``analysis.refine_lengths``, from the coarse means),
-    then, with ``curves = "chosen"``, the chosen length again with its curves.
-    Returns the metrics of every run (``merge_parts``; the chosen length's runs
-    replaced: ``replace_runs``)."""
-    search = cfg.main.search
-    if search.strategy == "bisect":
-        main = _bisect(cfg, seeds, train, progress)
-    else:
-        main = train("coarse", search.lengths)
-    if search.refine and search.strategy == "grid":
-        searched = search_run(cfg, seeds, main)
-        fine = analysis.refine_lengths({L: analysis.mean_counting(searched, L)
-                                        for L in searched.lengths}, search.refine)
-        if progress:
-            what = fine if fine else "none (no neighbour of the closest brackets 70 %)"
-            print(f"length search: coarse {list(search.lengths)}, fine {what}",
-                  file=sys.stderr)
-        if fine:
-            main = merge_parts([main, train("fine", fine)])
-    if search.curves == "chosen":
-        L = analysis.choose_length(search_run(cfg, seeds, main))
-        if progress:
-            print(f"length search: chosen L = {L}; training it again with its curves",
-                  file=sys.stderr)
-        main = replace_runs(main, train("chosen", [L], "all"), L)
-    return main
-
-
-def _bisect(cfg: Config, seeds, train, progress: bool) -> dict:
-    """A search's lengths by bisection (``analysis.bisect_search``), each length its
-    own phase ``L<length>-`` (one program of every seed; a resume skips the kept ones):
-    the metrics of every run it trained (``merge_parts``)."""
-    search, parts = cfg.main.search, []
-
-    def measure(L: int) -> float:
-        parts.append(train(f"L{L}-", [L]))
-        return analysis.mean_counting(search_run(cfg, seeds, parts[-1]), L)
-
-    means = analysis.bisect_search(search.lengths, search.refine, measure)
-    if progress:
-        print("length search by bisection: " + ", ".join(
-            f"{L} {100 * m:.1f} %" for L, m in means.items()), file=sys.stderr)
-    return merge_parts(parts)
 
 
 def write_pretraining(out: str | Path, cfg: Config, seeds, metrics) -> dict:
