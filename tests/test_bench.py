@@ -53,3 +53,53 @@ def test_the_pytorch_check_names_what_disagrees():
     assert wrong[0].startswith("gesture_loss differs by 2e-05")
     assert "not [" in wrong[1] and wrong[2].startswith("hidden4.u's step differs by 0.02")
 
+
+
+def test_bytes_of_the_plain_path_by_hand():
+    """``cost.bytes_per_iteration`` on a tiny network, its terms worked out by hand: the
+    parameters (SGD: weights read by the forward pass and the one pull, the gradient
+    written and read, the parameters read and written; Adam per loss: two pulls, each with
+    its gradient and its m and v), and each step's frame and recurrence, the backward
+    twice the forward."""
+    import dataclasses
+    from jcount import studies
+    from jcount.engine import cost
+    cfg = studies.study_config(2, "paper")
+    net = dataclasses.replace(cfg.network, filters=1, hidden3=2, hidden4=3)
+    sgd = dataclasses.replace(cfg, network=net, optimizer="sgd", momentum=0.0)
+    flat = 19 * 66                                   # the 38 x 132 map pooled by 2, 1 filter
+    n = (9 + 1) + (flat * 2 + 2) + (4 * 3 + 3 * 3 + 3) + (3 * 11 + 11) + (3 * 7 + 7)
+    assert cost.n_params(net) == n
+    frame = 40 * 134 + 2 * flat + 2 * 2                    # image, cells, Hidden 3
+    step = frame + 2 * (3 + 11 + 7)                         # and Hidden 4, the outputs
+    forward = 2 * 15 * step                                 # 2 sequences of 15 steps
+    assert cost.bytes_per_iteration(sgd, 2, "plain") == 4 * (6 * n + 3 * forward)
+    adam = dataclasses.replace(sgd, optimizer="adam")
+    assert cost.bytes_per_iteration(adam, 2, "plain") == 4 * (17 * n + 3 * forward)
+    # where the number loss does not train, Adam pulls once
+    assert cost.bytes_per_iteration(adam, 2, "plain", train_number=False) == \
+        4 * (10 * n + 3 * forward)
+    # the fast paths move less than the plain one at the paper's network and batch
+    b = {p: cost.bytes_per_iteration(cfg, 60, p) for p in ("plain", "variants", "local")}
+    assert b["local"] < b["variants"] < b["plain"]
+
+
+def test_roofline_is_the_lower_of_the_two_bounds():
+    from jcount.engine import cost
+    assert cost.roofline(10.0, 5.0, 100.0, 20.0) == {"it_per_s": 4.0, "bound": "memory",
+                                                     "flop_per_byte": 2.0}
+    assert cost.roofline(10.0, 5.0, 30.0, 20.0) == {"it_per_s": 3.0, "bound": "compute",
+                                                    "flop_per_byte": 2.0}
+
+
+def test_the_table_shows_each_rows_distance_to_its_roofline():
+    """A row's bytes, intensity, roofline and its share of it, in the table; a committed
+    bench from before the roofline still renders (its columns empty)."""
+    result = json.loads((Path(__file__).parents[1] / "results/bench/paper/bench.json")
+                        .read_text())
+    row = dict(result["training"][0], gb_per_seed_it=0.1044, flop_per_byte=2.64,
+               roofline_seed_it_per_s=150.0, bound="memory", of_roofline=0.4)
+    result["machine"]["bandwidth_gb_per_s"] = {"1": 10.0, "all": 15.7}
+    table = bench.format_table(dict(result, training=[row] + result["training"][1:]))
+    assert "| 0.1044 | 2.64 | 150.0 (memory) | 0.40 |" in table
+    assert "10.0 GB/s on one device, 15.7 GB/s on all" in table

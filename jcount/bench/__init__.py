@@ -1,8 +1,10 @@
 """``jcount bench``: throughput of the main training (Study 2's batch of 60) and of the
 evaluation, for 1 seed and for many seeds in one program, the fast paths ("local": plain
 image + local corrections; "variants": 24 full encodings per layout) beside the plain
-path, measured in one run. Prints a table (or JSON) and the projected wall time of Study 2 at
-the paper's scale, and of the whole paper (``jcount paper``)."""
+path, measured in one run. Prints a table (or JSON) with each program's distance to its
+roofline (``cost.roofline``: its FLOPs and bytes per seed-iteration against the machine's
+measured peak and memory bandwidth), and the projected wall time of Study 2 at the paper's
+scale, and of the whole paper (``jcount paper``)."""
 from __future__ import annotations
 
 import dataclasses
@@ -17,6 +19,7 @@ import numpy as np
 
 from jcount import studies
 from jcount.engine import data, programs
+from jcount.engine import cost
 from jcount.engine.cost import flops_per_iteration
 from jcount.scene import render
 
@@ -83,6 +86,46 @@ def peak_gflops(n: int = 2048, repeats: int = 3) -> float:
     return 2.0 * n ** 3 * len(devices) * repeats / (time.perf_counter() - t) / 1e9
 
 
+def stream_gbps(n_devices: int | None = None, n: int = 1 << 24, repeats: int = 5) -> float:
+    """The machine's practical memory bandwidth, GB/s: STREAM's triad, ``a = 0.5 a +
+    1.5 b`` over arrays of ``n`` float32 (64 MiB, beyond any cache) on ``n_devices``
+    devices at once (all by default), two arrays read and one written per element. ``a``
+    is donated, so the result is written over it, as a training chunk writes its state:
+    a fresh 64 MiB output would time the kernel's first touch of new pages instead (about
+    a fifth of the rate on this project's machine)."""
+    devices = jax.devices()[:n_devices]
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("d",))
+    spec = jax.sharding.PartitionSpec("d")
+    f = jax.jit(jax.shard_map(lambda a, b: 0.5 * a + 1.5 * b, mesh=mesh,
+                              in_specs=(spec, spec), out_specs=spec), donate_argnums=0)
+    shard = jax.sharding.NamedSharding(mesh, spec)
+    a = jax.device_put(jnp.ones((len(devices), n), jnp.float32), shard)
+    b = jax.device_put(jnp.ones((len(devices), n), jnp.float32), shard)
+    a = jax.block_until_ready(f(a, b))
+    best = float("inf")
+    for _ in range(repeats):           # the best of the repeats: the machine's, not its noise
+        t = time.perf_counter()
+        a = jax.block_until_ready(f(a, b))
+        best = min(best, time.perf_counter() - t)
+    return 3 * cost.FLOAT_BYTES * n * len(devices) / best / 1e9
+
+
+def roofline_columns(row: dict, cfg, batch: int, peak: float, bandwidth: dict) -> dict:
+    """A training row's bytes per seed-iteration and its distance to the roofline: the
+    machine's peak and bandwidth on the devices the row runs on (``bandwidth``: GB/s on
+    one device and on all; the peak shared evenly among the devices)."""
+    n_dev = len(jax.devices())
+    used = max(1, min(n_dev, row["seeds"])) if row["path"] in ("local", "variants", "plain") \
+        else n_dev
+    gb = cost.bytes_per_iteration(cfg, batch, "plain" if row["path"].startswith("pytorch")
+                                  else row["path"]) / 1e9
+    roof = cost.roofline(row["gflop_per_seed_it"] * 1e9, gb * 1e9, peak * 1e9 * used / n_dev,
+                         bandwidth["1" if used == 1 else "all"] * 1e9)
+    return {"gb_per_seed_it": round(gb, 4), "flop_per_byte": round(roof["flop_per_byte"], 2),
+            "roofline_seed_it_per_s": round(roof["it_per_s"], 1), "bound": roof["bound"],
+            "of_roofline": round(row["seed_it_per_s"] / roof["it_per_s"], 3)}
+
+
 def _torch_rows(cfg, iterations: int) -> list[dict]:
     """The PyTorch loop of the same algorithm (``bench_torch``) in each layout of the
     cores: one process on all of them, or one single-threaded process per core; Adam
@@ -127,6 +170,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
     stage = cfg.main
     batch = stage.n_sub_batches * 10
     peak = peak_gflops()
+    bandwidth = {"1": round(stream_gbps(1), 1), "all": round(stream_gbps(), 1)}
     rows = _torch_rows(cfg, max(iterations, 3)) if torch else []
     check = _torch_check(paper) if rows else None
     cases = [("local", 1, None), ("variants", 1, None)]
@@ -147,6 +191,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
                      "seed_it_per_s": round(rate, 2), "first_call_s": round(first, 1),
                      "gflop_per_seed_it": round(gflop, 3),
                      "gflop_per_s": round(rate * gflop, 1)})
+    rows = [{**r, **roofline_columns(r, cfg, batch, peak, bandwidth)} for r in rows]
     ev1 = _time_eval(paper, 1, 2)
     evn = _time_eval(paper, many, 1)
     fast_many = max((r for r in rows if r["path"] == "local" and r["seeds"] == many),
@@ -175,7 +220,7 @@ def bench(many: int = 30, iterations: int = 4, plain: bool = True,
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(),
                     "devices": [str(d) for d in jax.devices()], "jax": jax.__version__,
                     "xla_flags": os.environ.get("XLA_FLAGS", ""),
-                    "peak_gflop_per_s": round(peak, 1)},
+                    "peak_gflop_per_s": round(peak, 1), "bandwidth_gb_per_s": bandwidth},
         "study": str(study), "training_values": {
             f: getattr(paper, f) for f in ("feedback", "targets", "optimizer", "momentum",
                                            "rate_scale", "reduction")},
@@ -248,18 +293,29 @@ def _cpu_name() -> str:
 def format_table(result: dict) -> str:
     peak = result["machine"]["peak_gflop_per_s"]
     lines = [("| path | seeds | batching | seed-it/s | GFLOP/seed-it | GFLOP/s | % of peak "
-              "| first call s |"), "|---|---|---|---|---|---|---|---|"]
+              "| GB/seed-it | FLOP/B | roofline seed-it/s | of roofline | first call s |"),
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["training"]:
         first = "" if r["first_call_s"] is None else r["first_call_s"]
+        roof = (f"{r['gb_per_seed_it']} | {r['flop_per_byte']} | "
+                f"{r['roofline_seed_it_per_s']} ({r['bound']}) | {r['of_roofline']:.2f}"
+                if "of_roofline" in r else " | | | ")   # (a bench from before the roofline)
         lines.append(f"| {r['path']} | {r['seeds']} | {r['batching']} | "
                      f"{r['seed_it_per_s']} | {r['gflop_per_seed_it']} | {r['gflop_per_s']} "
-                     f"| {100 * r['gflop_per_s'] / peak:.1f} | {first} |")
+                     f"| {100 * r['gflop_per_s'] / peak:.1f} | {roof} | {first} |")
     ev = result["evaluation_s"]
     p = result["study2_paper_projection_s"]
     m = result["machine"]
     lines += ["", (f"machine: {m['cpu']}, {m['cores']} cores, {len(m['devices'])} JAX "
                    f"device(s); practical peak (2048^3 float32 matmul per device, all at "
-                   f"once): {peak} GFLOP/s"),
+                   f"once): {peak} GFLOP/s"
+                   + (f"; memory bandwidth (STREAM triad, 64 MiB arrays): "
+                      f"{m['bandwidth_gb_per_s']['1']} GB/s on one device, "
+                      f"{m['bandwidth_gb_per_s']['all']} GB/s on all"
+                      if "bandwidth_gb_per_s" in m else "")),
+              ("roofline: the most seed-iterations a second the peak and the bandwidth "
+               "allow the row's FLOPs and bytes (engine/cost.py: bytes a lower bound from "
+               "the shapes), on the devices it uses; of roofline: its rate over that"),
               "evaluation (3000 test sequences): " +
               ", ".join(f"{k} seed(s) {v} s" for k, v in ev.items()),
               "(first call: compile + one timed chunk)"]

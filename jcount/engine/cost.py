@@ -1,8 +1,15 @@
-"""The cost model (architecture.md "Sweeps"): the FLOPs of one training iteration on each path,
-from the shapes of what it computes, and this project's measured throughput and compile
-times. ``jcount bench`` reports the FLOPs beside what it times; a sweep decides by them
-whether padding Hidden 3 / Hidden 4 widths pays."""
+"""The cost model (architecture.md "Sweeps"): the FLOPs and the bytes of one training
+iteration on each path, from the shapes of what it computes, and this project's measured
+throughput and compile times. ``jcount bench`` reports both beside what it times, and each
+program's distance to the roofline they set (``roofline``); a sweep decides by the FLOPs
+whether padding Hidden 3 / Hidden 4 widths pays.
+
+XLA's own cost analysis cannot stand in for these: it counts a loop's body once, whatever
+its trip count (a 10-step ``lax.scan`` of a matmul reports one matmul's FLOPs), and every
+program here is loops: the chunk's iterations, a sequence's 15 steps."""
 from __future__ import annotations
+
+import jax
 
 from jcount.model import network
 from jcount.model.encoders import local
@@ -52,3 +59,85 @@ def flops_per_iteration(cfg, n_sequences: int, path: str) -> float:
         if box is not None:
             corr += conv(box[1] - box[0], box[3] - box[2]) + dot(box)
     return 6.0 * (10 * (full + corr) + table)
+
+
+FLOAT_BYTES = 4
+STEPS = 15            # the steps of a sequence (``flops_per_iteration`` counts them alike)
+
+
+def n_params(net) -> int:
+    """The network's parameter count (its shapes, nothing computed)."""
+    shapes = jax.eval_shape(lambda k: network.init_params(k, net), jax.random.key(0))
+    return sum(int(a.size) for a in jax.tree.leaves(shapes))
+
+
+def pulls(cfg, train_number: bool = True) -> int:
+    """Backward passes per iteration: one per loss for Adam (each loss's gradient apart,
+    ``learning.gradients``), else one (the rates' weighted sum's); one where the number
+    loss does not train."""
+    return 2 if cfg.optimizer == "adam" and train_number else 1
+
+
+def _state_arrays(cfg) -> int:
+    """Parameter-shaped optimizer arrays per gradient: Adam's m and v, SGD's velocity."""
+    return 2 if cfg.optimizer == "adam" else (1 if cfg.momentum else 0)
+
+
+def bytes_per_iteration(cfg, n_sequences: int, path: str, train_number: bool = True) -> float:
+    """The bytes one iteration must move between memory and the cores, a lower bound
+    from the shapes (float32): every array it makes written once and read once by its
+    consumer, the backward pass moving twice the forward's activations (as
+    ``flops_per_iteration`` counts its FLOPs), arrays that stay in a core's cache between
+    uses not counted again.
+
+    - The parameters and the optimizer: the weights read by the forward pass and by each
+      backward pull (``pulls``), each pull's gradient written and read by the update, the
+      optimizer's parameter-shaped state read and written per gradient, the parameters
+      read and written by the update.
+    - The activations: each encoded frame's image, its pooled cells and its Hidden 3 (the
+      convolution's map is never stored: ``encoders/conv.py`` pools it in the same loop);
+      each step's Hidden 4 and output layers; on the local path the overlays' corrections
+      (their crops, as frames) and the table of Hidden 4's inputs per variant in place of
+      every step's own frame; on the variants path the 24 encodings per layout."""
+    net = cfg.network
+    n = n_params(net)
+    k = pulls(cfg, train_number)
+    weights = n * (1 + k) + n * k * (2 + 2 * _state_arrays(cfg)) + 2 * n
+    ph, pw = net.pooled_shape()
+    h3, h4, f, p = net.hidden3, net.hidden4, net.filters, net.pool
+
+    def frame(h, w, cells):  # an image read, its pooled cells and Hidden 3 written and read
+        return h * w + 2 * cells * f + 2 * h3
+    full = frame(camera.HEIGHT, camera.WIDTH, ph * pw)
+    steps = n_sequences * STEPS
+    recurrent = steps * 2 * (h4 + network.N_WORDS + network.N_JOINTS)
+    if path == "plain":
+        forward = steps * full + recurrent
+    else:
+        frames = 10 * network.N_VARIANTS
+        table = 2 * frames * h4 + recurrent          # G written, read per step; the rest
+        if path == "variants":
+            forward = frames * full + table
+        else:
+            line_box, hand_boxes, joint = local.variant_boxes(net)
+            hands, nr, nc, _ = local.hand_windows(net)
+
+            def crop(rows, cols):  # an overlay's crop of cells: as a frame
+                return frame(rows * p, cols * p, rows * cols)
+            corr = sum(crop(nr, nc) for _ in hands)
+            for box in [line_box] + [b for _, b in joint]:
+                if box is not None:
+                    corr += crop(box[1] - box[0], box[3] - box[2])
+            forward = 10 * (full + corr) + table
+    return FLOAT_BYTES * (weights + 3 * forward)
+
+
+def roofline(flops: float, bytes_: float, peak_flop_per_s: float,
+             bytes_per_s: float) -> dict:
+    """The roofline of one iteration: the most iterations a second the machine's peak
+    and its memory bandwidth allow (the lower of the two), which of them bounds it, and the
+    iteration's arithmetic intensity (FLOP per byte)."""
+    by_flops, by_bytes = peak_flop_per_s / flops, bytes_per_s / bytes_
+    return {"it_per_s": min(by_flops, by_bytes),
+            "bound": "compute" if by_flops <= by_bytes else "memory",
+            "flop_per_byte": flops / bytes_}
