@@ -11,6 +11,15 @@ import pytest
 import jcount
 from jcount.scene import render
 
+# The tests' programs are compiled with LLVM's optimisation off
+# (``xla_backend_optimization_level=0``; XLA's own HLO passes, fusion included, still
+# run): most of the suite's time is compiling tiny programs that then run a few
+# iterations, and two slow tests took 39 % less time so (results/evidence/suite.md).
+# Every path a test compares is compiled alike, and every tolerance is a float32 bound,
+# not one compiler's rounding. A user's own XLA_FLAGS still win.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               " --xla_backend_optimization_level=0").strip()
 jcount.configure()
 # Each program compiles once per test session: a program that another test (or a Ray
 # worker of this session's cluster, which inherits the variable) compiled already is
