@@ -25,7 +25,7 @@ def pointing(path: str, stage: str) -> tuple[np.ndarray, np.ndarray]:
 
 def main(paths) -> None:
     print("| folder | " + " | ".join(f"after the {s.replace('_', ' ')}: mean, three "
-                                       "lowest seeds" for s in STAGES) + " | seed 30's first gesture loss |")
+                                       "lowest seeds" for s in STAGES) + " | its first seed's first gesture loss |")
     print("|---|" + "---|" * (len(STAGES) + 1))
     for path in paths:
         cells = []
