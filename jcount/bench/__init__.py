@@ -18,8 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jcount import studies
-from jcount.engine import data, programs
-from jcount.engine import cost
+from jcount.engine import cost, data, programs
 from jcount.engine.cost import flops_per_iteration
 from jcount.scene import render
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import jax
 
+from jcount.engine import optim
 from jcount.model import network
 from jcount.model.encoders import local
 from jcount.scene import camera
@@ -75,7 +76,7 @@ def pulls(cfg, train_number: bool = True) -> int:
     """Backward passes per iteration: one per loss for Adam (each loss's gradient apart,
     ``learning.gradients``), else one (the rates' weighted sum's); one where the number
     loss does not train."""
-    return 2 if cfg.optimizer == "adam" and train_number else 1
+    return 2 if optim.of(cfg.optimizer, cfg.momentum).per_loss and train_number else 1
 
 
 def _state_arrays(cfg) -> int:
